@@ -1,0 +1,146 @@
+"""Kinematic lower-body planner: (vx, vy, yaw_rate, height) -> foot targets and a root reference.
+
+Standing and squatting are physical: the planner places the desired pelvis so that the measured
+centre of mass sits over the middle of the feet (a PI loop on the CoM error), and the legs'
+reference IK keeps the feet flat where they stand. Translation and turning step the feet along
+the planner's root path with a simple alternating gait; the **base assist** (applied by the sim,
+see :mod:`chip_vla.runtime.sim`) may pull the pelvis along that path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from chip_vla.rotations import yaw_matrix
+from chip_vla.runtime.types import BaseCommand
+
+
+def yaw_of(R: np.ndarray) -> float:
+    return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+def wrap(a: float) -> float:
+    return float((a + np.pi) % (2 * np.pi) - np.pi)
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Lower-body planner parameters."""
+
+    min_height: float = 0.45  # lowest pelvis height command [m]
+    max_height: float = 0.79  # highest pelvis height command [m]
+    max_speed: float = 0.6  # |vx|, |vy| limit [m/s]
+    max_yaw_rate: float = 1.0  # [rad/s]
+    height_rate: float = 0.25  # max change of the height reference [m/s]
+    step_time: float = 0.4  # duration of one swing [s]
+    step_height: float = 0.06  # swing foot clearance [m]
+    stance_half_width: float = 0.118  # lateral offset of each foot from the root path [m]
+    com_kp: float = 0.5  # capture-point error -> pelvis offset proportional gain [1]
+    com_ki: float = 0.5  # integral gain [1/s]
+    com_offset_limit: float = 0.08  # |pelvis offset| correction limit [m]
+    pelvis_x_offset: float = 0.0  # desired CoM x relative to the feet centre [m]
+    move_threshold: float = 0.02  # commands below this count as standing
+
+
+@dataclass
+class PlannerOutput:
+    foot_pos_r: np.ndarray  # (2, 3) foot site targets in the desired root frame
+    foot_rot_r: np.ndarray  # (2, 3, 3)
+    root_pos_w: np.ndarray  # (3,) desired pelvis position
+    root_yaw_w: float  # desired pelvis yaw
+    stepping: bool
+
+
+class LowerBodyPlanner:
+    """Plans where the feet and the pelvis should be; keeps its state between control steps."""
+
+    def __init__(self, config: PlannerConfig | None = None, foot_site_height: float = 0.0):
+        self.cfg = config or PlannerConfig()
+        self.foot_h = foot_site_height  # foot site height above the floor when flat [m]
+        self.reset(np.zeros((2, 3)), 0.0, 0.74)
+
+    def reset(self, feet_w: np.ndarray, yaw: float, height: float) -> None:
+        self.feet_w = np.asarray(feet_w, float).copy()  # (2,3) planted foot positions
+        self.feet_yaw = np.array([yaw, yaw], float)
+        centre = self.feet_w.mean(0)
+        self.path_xy = centre[:2].copy()
+        self.path_yaw = yaw
+        self.height = height
+        self.com_int = np.zeros(2)
+        self.swing = -1  # -1 none, 0 left, 1 right
+        self.swing_t = 0.0
+        self.swing_from = np.zeros(3)
+        self.swing_from_yaw = 0.0
+        self.next_swing = 0
+        self.last_moving = False
+
+    def _nominal_foot(self, k: int, xy: np.ndarray, yaw: float) -> np.ndarray:
+        side = 1.0 if k == 0 else -1.0
+        off = yaw_matrix(yaw) @ np.array([0.0, side * self.cfg.stance_half_width, 0.0])
+        return np.array([xy[0] + off[0], xy[1] + off[1], self.foot_h])
+
+    def update(self, cmd: BaseCommand, com_w: np.ndarray, com_vel_w: np.ndarray, root_pos_w: np.ndarray,
+               dt: float) -> PlannerOutput:
+        c = self.cfg
+        vx = float(np.clip(cmd.vx, -c.max_speed, c.max_speed))
+        vy = float(np.clip(cmd.vy, -c.max_speed, c.max_speed))
+        wz = float(np.clip(cmd.yaw_rate, -c.max_yaw_rate, c.max_yaw_rate))
+        h_cmd = float(np.clip(cmd.height, c.min_height, c.max_height))
+        self.height += float(np.clip(h_cmd - self.height, -c.height_rate * dt, c.height_rate * dt))
+        moving = abs(vx) > c.move_threshold or abs(vy) > c.move_threshold or abs(wz) > 2.5 * c.move_threshold
+
+        # the root path integrates the commands
+        if moving:
+            self.path_xy = self.path_xy + yaw_matrix(self.path_yaw)[:2, :2] @ np.array([vx, vy]) * dt
+            self.path_yaw = wrap(self.path_yaw + wz * dt)
+
+        # gait: alternate swings while moving or while the feet are far from their nominal spots
+        if self.swing < 0:
+            far = max(np.linalg.norm(self.feet_w[k, :2] - self._nominal_foot(k, self.path_xy, self.path_yaw)[:2])
+                      for k in range(2))
+            yaw_far = max(abs(wrap(self.feet_yaw[k] - self.path_yaw)) for k in range(2))
+            if moving or far > 0.03 or yaw_far > 0.08:
+                self.swing = self.next_swing
+                self.swing_t = 0.0
+                self.swing_from = self.feet_w[self.swing].copy()
+                self.swing_from_yaw = float(self.feet_yaw[self.swing])
+        if self.swing >= 0:
+            k = self.swing
+            self.swing_t += dt
+            s = min(self.swing_t / c.step_time, 1.0)
+            # land where the foot belongs half a step ahead on the path
+            ahead_xy = self.path_xy + yaw_matrix(self.path_yaw)[:2, :2] @ np.array([vx, vy]) * 0.5 * c.step_time
+            ahead_yaw = wrap(self.path_yaw + wz * 0.5 * c.step_time)
+            land = self._nominal_foot(k, ahead_xy, ahead_yaw)
+            blend = 0.5 - 0.5 * np.cos(np.pi * s)
+            p = (1 - blend) * self.swing_from + blend * land
+            p[2] = self.foot_h + c.step_height * np.sin(np.pi * s)
+            self.feet_w[k] = p
+            self.feet_yaw[k] = wrap(self.swing_from_yaw + blend * wrap(ahead_yaw - self.swing_from_yaw))
+            if s >= 1.0:
+                self.feet_w[k, 2] = self.foot_h
+                self.swing = -1
+                self.next_swing = 1 - k
+        self.last_moving = moving
+
+        # desired pelvis: CoM over the feet centre (PI on the measured CoM error)
+        centre = self.feet_w[:, :2].mean(0)
+        yaw = wrap(float(np.arctan2(np.sin(self.feet_yaw).sum(), np.cos(self.feet_yaw).sum())))
+        fwd = yaw_matrix(yaw)[:2, :2]
+        target_com = centre + fwd @ np.array([c.pelvis_x_offset, 0.0])
+        if self.swing >= 0:  # over the stance foot while one foot is in the air
+            target_com = self.feet_w[1 - self.swing, :2]
+        omega0 = np.sqrt(9.81 / max(self.height, 0.3))
+        capture = com_w[:2] + com_vel_w[:2] / omega0  # instantaneous capture point
+        err = target_com - capture
+        self.com_int = np.clip(self.com_int + c.com_ki * err * dt, -c.com_offset_limit, c.com_offset_limit)
+        com_minus_root = com_w[:2] - root_pos_w[:2]
+        root_xy = target_com - com_minus_root + np.clip(c.com_kp * err, -0.05, 0.05) + self.com_int
+        root_w = np.array([root_xy[0], root_xy[1], self.height])
+
+        R_root_w = yaw_matrix(yaw)
+        foot_pos_r = np.stack([R_root_w.T @ (self.feet_w[k] - root_w) for k in range(2)])
+        foot_rot_r = np.stack([R_root_w.T @ yaw_matrix(self.feet_yaw[k]) for k in range(2)])
+        return PlannerOutput(foot_pos_r, foot_rot_r, root_w, yaw, self.swing >= 0)
