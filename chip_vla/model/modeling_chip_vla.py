@@ -24,7 +24,14 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from chip_vla.constants import BATCH_ACTION, BATCH_ACTION_PAD, BATCH_EMBODIMENT, BATCH_IMAGES, BATCH_INSTRUCTION, BATCH_STATE
+from chip_vla.constants import (
+    BATCH_ACTION,
+    BATCH_ACTION_PAD,
+    BATCH_EMBODIMENT,
+    BATCH_IMAGES,
+    BATCH_INSTRUCTION,
+    BATCH_STATE,
+)
 from chip_vla.model import flow_matching as fm
 from chip_vla.model.configuration_chip_vla import ChipVLAConfig
 from chip_vla.model.encoders import ImageTokenizer, InstructionTable
