@@ -82,7 +82,7 @@ class ImpedanceConfig:
     zeta: float = 0.9  # damping ratio of the translational spring
     rot_damping: float = 0.6  # [N m s/rad]
     eff_mass: float = 1.2  # effective hand mass for the damping law [kg]
-    min_joint_damping: float = 0.4  # [N m s/rad] on every arm joint
+    min_joint_damping: float = 0.3  # [N m s/rad] null-space (elbow swivel) damping
     null_stiffness: float = 6.0  # null-space posture stiffness [N m/rad]
     unidirectional: bool = False  # compliant only along `axis` (hand frame), stiff across
     axis: tuple[float, float, float] = (0.0, 0.0, 1.0)  # hand-frame axis of the compliant direction
@@ -283,6 +283,7 @@ class ModelBasedController:
         dq_des = dq_ref.copy()
         stiff = np.zeros(2)
         waist_load = np.zeros(3)
+        coupling: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
 
         # ---- arms: task-space impedance
         for k, (name, cols) in enumerate(zip(WRISTS, ARMS, strict=True)):
@@ -309,17 +310,23 @@ class ModelBasedController:
             M_rot = imp.k_rot * rot_error_w(R_d, R_w)
             tau_task = Jp.T @ F + Jr.T @ M_rot
             # null-space posture (statically consistent projector)
-            J = np.vstack([Jp, Jr])
-            A = J @ J.T + 1e-4 * np.eye(6)
-            N = np.eye(7) - J.T @ np.linalg.solve(A, J)
+            # exact orthogonal projector onto the null space of J (a regularised one leaks torque into
+            # the task near singular directions and breaks the law)
+            _, sv, Vt = np.linalg.svd(np.vstack([Jp, Jr]))
+            Vr = Vt[: int(np.sum(sv > 1e-6))]
+            N = np.eye(7) - Vr.T @ Vr
             tau_null = N @ (imp.null_stiffness * (q_ref[cols] - q[cols]))
             tau[cols] = tau_task + tau_null + bias[cols] + ff_inertia[cols]
             # linearised stiffness and the damping law as motor gains
-            Kq = Jp.T @ K @ Jp + imp.k_rot * (Jr.T @ Jr)
-            kp[cols] = np.clip(np.diag(Kq), 0.0, None) + imp.null_stiffness * np.diag(N)
+            Kq = Jp.T @ K @ Jp + imp.k_rot * (Jr.T @ Jr) + imp.null_stiffness * N
+            kp[cols] = np.clip(np.diag(Kq), 0.0, None)
             d_lin = 2.0 * imp.zeta * np.sqrt(np.diag(K) * imp.eff_mass)  # per world axis
-            Dq = Jp.T @ (d_lin[:, None] * Jp) + imp.rot_damping * (Jr.T @ Jr)
-            kd[cols] = np.diag(Dq) + imp.min_joint_damping
+            Dq = Jp.T @ (d_lin[:, None] * Jp) + imp.rot_damping * (Jr.T @ Jr) + imp.min_joint_damping * N
+            kd[cols] = np.diag(Dq)
+            C, E = Kq.copy(), Dq.copy()
+            np.fill_diagonal(C, 0.0)
+            np.fill_diagonal(E, 0.0)
+            coupling.append((cols, C, E))
             # static load the task force puts on the waist
             waist_load += jp[:, dof[WAIST]].T @ F + jr[:, dof[WAIST]].T @ M_rot
 
@@ -340,7 +347,7 @@ class ModelBasedController:
         self.diag = ControllerDiagnostics(q_ref=q_ref, wrist_target_r=targets.pos[1:3].copy(), stiffness=stiff,
                                           saturated=saturated, target_clipped=clipped, planner=plan,
                                           warnings=warnings)
-        return MotorCommand(q=q_des, dq=dq_des, kp=kp, kd=kd, tau=tau)
+        return MotorCommand(q=q_des, dq=dq_des, kp=kp, kd=kd, tau=tau, coupling=coupling)
 
     def _leg_feedforward(self, plan: PlannerOutput) -> np.ndarray:
         """Leg torques that hold the body's weight, shared by the feet in contact."""

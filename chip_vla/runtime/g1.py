@@ -38,6 +38,8 @@ THREE_POINT_SITES: dict[str, tuple[str, tuple[float, float, float]]] = {
     "right_wrist": ("right_wrist_yaw_link", (0.18, 0.025, 0.0)),
 }
 ROOT_BODY = "pelvis"
+ASSIST_ANCHOR = "base_assist_anchor"
+ASSIST_WELD = "base_assist"
 
 ROBOT_CONTYPE, ROBOT_CONAFFINITY = 2, 1
 WORLD_CONTYPE, WORLD_CONAFFINITY = 1, 3
@@ -331,6 +333,13 @@ def build_spec(config: G1ModelConfig | None = None, scene: Scene | None = None) 
     sc = spec.worldbody.add_camera(name="scene", pos=[2.2, -2.0, 1.7], fovy=55)
     sc.mode = mujoco.mjtCamLight.mjCAMLIGHT_TARGETBODYCOM
     sc.targetbody = ROOT_BODY
+    # base assist anchor: a mocap body the pelvis can be softly welded to (inactive by default)
+    anchor = spec.worldbody.add_body(name=ASSIST_ANCHOR, mocap=True, pos=[0, 0, 0.76])
+    anchor.add_site(name=f"{ASSIST_ANCHOR}_site", size=[0.01, 0.01, 0.01], group=5)
+    eq = spec.add_equality(name=ASSIST_WELD, type=mujoco.mjtEq.mjEQ_WELD, name1=ROOT_BODY, name2=ASSIST_ANCHOR,
+                           objtype=mujoco.mjtObj.mjOBJ_BODY)
+    eq.active = False
+    eq.solref = [0.04, 1.0]  # soft: an elastic band, not a rigid pin
     if scene is not None:
         scene.populate(spec)
     return spec

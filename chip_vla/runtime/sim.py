@@ -16,8 +16,8 @@ import mujoco
 import numpy as np
 
 from chip_vla.layout import POINTS
-from chip_vla.rotations import matrix_to_rot6d, yaw_matrix
-from chip_vla.runtime.g1 import G1Model
+from chip_vla.rotations import matrix_to_rot6d
+from chip_vla.runtime.g1 import ASSIST_ANCHOR, ASSIST_WELD, G1Model
 from chip_vla.runtime.types import MotorCommand, Proprio
 
 AssistMode = Literal["off", "walk", "hold"]
@@ -29,18 +29,16 @@ class SimulationError(RuntimeError):
 
 @dataclass(frozen=True)
 class BaseAssistConfig:
-    """The base assist (elastic band on the pelvis)."""
+    """The base assist: a soft weld (MuJoCo equality, solved implicitly) of the pelvis to a mocap anchor."""
 
     mode: AssistMode = "off"
-    k_pos: float = 3000.0  # [N/m] horizontal
-    d_pos: float = 400.0  # [N s/m]
-    k_z: float = 0.0  # [N/m] vertical (0: the legs carry the weight)
-    k_rot: float = 600.0  # [N m/rad] roll/pitch/yaw
-    d_rot: float = 60.0  # [N m s/rad]
+    timeconst: float = 0.04  # weld softness: solref time constant [s] (larger = softer band)
 
     def __post_init__(self) -> None:
         if self.mode not in ("off", "walk", "hold"):
             raise ValueError(f"BaseAssistConfig.mode must be 'off', 'walk' or 'hold', got {self.mode!r}")
+        if self.timeconst <= 0:
+            raise ValueError(f"BaseAssistConfig.timeconst must be > 0 s, got {self.timeconst}")
 
 
 class G1Sim:
@@ -57,6 +55,11 @@ class G1Sim:
         self._assist_target: tuple[np.ndarray, float] | None = None
         self._wrist_bodies = [g1.body(f"{s}_wrist_yaw_link") for s in ("left", "right")]
         self._wrist_sites = [g1.site(n) for n in ("left_wrist", "right_wrist")]
+        self._weld = mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_EQUALITY, ASSIST_WELD)
+        self._mocap = self.m.body_mocapid[g1.body(ASSIST_ANCHOR)]
+        self._coupling: list = []
+        self._ctrl0 = np.zeros(self.m.nu)
+        self.m.eq_solref[self._weld] = [self.assist_cfg.timeconst, 1.0]
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -75,6 +78,7 @@ class G1Sim:
         self.external_force[:] = 0
         self.assist_active = False
         self._assist_target = None
+        self.d.eq_active[self._weld] = 0
         mujoco.mj_forward(self.m, self.d)
         return self.proprio()
 
@@ -107,45 +111,53 @@ class G1Sim:
         m = self.m
         m.actuator_biasprm[:, 1] = -cmd.kp
         m.actuator_biasprm[:, 2] = -cmd.kd
-        self.d.ctrl[:] = cmd.kp * cmd.q + cmd.kd * cmd.dq + cmd.tau
+        self._ctrl0 = cmd.kp * cmd.q + cmd.kd * cmd.dq + cmd.tau
+        self.d.ctrl[:] = self._ctrl0
+        self._coupling = [(idx, C, E, cmd.q[idx].copy(), cmd.dq[idx].copy(), self.g1.joint_qpos[idx],
+                           self.g1.joint_dof[idx]) for idx, C, E in (cmd.coupling or [])]
 
     def set_assist_target(self, root_pos_w: np.ndarray, root_yaw: float, active: bool) -> None:
-        """Where the base assist pulls the pelvis (from the planner); ``active`` for mode 'walk'."""
-        self._assist_target = (np.asarray(root_pos_w, float).copy(), float(root_yaw))
+        """Where the base assist pulls the pelvis (the planner's root path); ``active`` for mode 'walk'.
+
+        In mode ``hold`` the anchor stays where the pelvis was when the hold began.
+        """
         mode = self.assist_cfg.mode
-        self.assist_active = mode == "hold" or (mode == "walk" and active)
+        on = mode == "hold" or (mode == "walk" and active)
+        d = self.d
+        if on and not self.assist_active:
+            # engage without a jump: relative pose zero, anchor at the pelvis
+            b = self.g1.root_body
+            d.mocap_pos[self._mocap] = d.xpos[b]
+            d.mocap_quat[self._mocap] = d.xquat[b]
+            self.m.eq_data[self._weld, 3:6] = 0.0
+            self.m.eq_data[self._weld, 6:10] = [1, 0, 0, 0]
+        if on and mode == "walk":
+            d.mocap_pos[self._mocap] = root_pos_w
+            d.mocap_quat[self._mocap] = [np.cos(root_yaw / 2), 0, 0, np.sin(root_yaw / 2)]
+        d.eq_active[self._weld] = int(on)
+        self.assist_active = on
+        self._assist_target = (np.asarray(root_pos_w, float).copy(), float(root_yaw))
 
     def _apply_wrenches(self) -> None:
         d = self.d
         d.qfrc_applied[:] = 0.0
-        d.xfrc_applied[:] = 0.0
         for k in range(2):
             f = self.external_force[k]
             if np.any(f):
                 mujoco.mj_applyFT(self.m, d, f, np.zeros(3), d.site_xpos[self._wrist_sites[k]],
                                   self._wrist_bodies[k], d.qfrc_applied)
-        if self.assist_active and self._assist_target is not None:
-            a = self.assist_cfg
-            p_t, yaw_t = self._assist_target
-            b = self.g1.root_body
-            p = d.xpos[b]
-            v = d.qvel[0:3]
-            f = np.zeros(3)
-            f[:2] = a.k_pos * (p_t[:2] - p[:2]) - a.d_pos * v[:2]
-            if a.k_z > 0:
-                f[2] = a.k_z * (p_t[2] - p[2]) - a.d_pos * v[2]
-            R = d.xmat[b].reshape(3, 3)
-            R_t = yaw_matrix(yaw_t)
-            E = R_t @ R.T  # rotation from current to target, world
-            e = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
-            w_world = R @ d.qvel[3:6]
-            torque = a.k_rot * e - a.d_rot * w_world
-            mujoco.mj_applyFT(self.m, d, f, torque, p, b, d.qfrc_applied)
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps with the current motor command; raise on divergence."""
         self._apply_wrenches()
-        mujoco.mj_step(self.m, self.d, nstep=n)
+        if self._coupling:
+            d = self.d
+            for _ in range(n):
+                for idx, C, E, q0, dq0, qadr, dadr in self._coupling:
+                    d.ctrl[idx] = self._ctrl0[idx] + C @ (q0 - d.qpos[qadr]) + E @ (dq0 - d.qvel[dadr])
+                mujoco.mj_step(self.m, d)
+        else:
+            mujoco.mj_step(self.m, self.d, nstep=n)
         if not (np.all(np.isfinite(self.d.qpos)) and np.all(np.isfinite(self.d.qvel))):
             bad = int(np.flatnonzero(~np.isfinite(self.d.qvel))[0]) if not np.all(np.isfinite(self.d.qvel)) else -1
             raise SimulationError(f"simulation diverged at t={self.d.time:.3f} s (NaN/inf in the state, "

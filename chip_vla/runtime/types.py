@@ -100,13 +100,20 @@ class Proprio:
 
 @dataclass
 class MotorCommand:
-    """Per-motor command, Unitree LowCmd semantics: tau = kp (q - q_m) + kd (dq - dq_m) + tau_ff."""
+    """Per-motor command, Unitree LowCmd semantics: tau = kp (q - q_m) + kd (dq - dq_m) + tau_ff.
+
+    ``coupling`` optionally adds joint-coupled stiffness and damping ``C (q - q_m) + E (dq - dq_m)``
+    (zero diagonals) that the backend evaluates at its own rate (every physics step in the sim, the
+    500 Hz thread on the robot): the off-diagonal part of a task-space impedance linearised at the
+    control step.
+    """
 
     q: np.ndarray  # (29,)
     dq: np.ndarray  # (29,)
     kp: np.ndarray  # (29,)
     kd: np.ndarray  # (29,)
     tau: np.ndarray  # (29,)
+    coupling: list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None  # [(joints (n,), C, E (n, n))]
 
     @classmethod
     def zeros(cls, n: int = layout.NUM_JOINTS) -> MotorCommand:
