@@ -35,7 +35,6 @@ import json
 import logging
 import os
 import shutil
-import tempfile
 import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -55,6 +54,7 @@ from chip_vla.data.errors import (
     ShapeError,
     VideoError,
 )
+from chip_vla.data.lerobot_v3 import quiet_datasets, scratch_datasets_cache
 from chip_vla.data.meta import ChipMeta, EpisodeRecord, load_chip_meta, save_chip_meta
 from chip_vla.data.validate import check_action_ranges, check_finite
 
@@ -167,6 +167,8 @@ class RecorderConfig:
             raise ValueError(f"image_size must be (H, W) > 0, got {self.image_size}")
         if self.max_episode_frames <= 0:
             raise ValueError(f"max_episode_frames must be > 0, got {self.max_episode_frames}")
+        if self.image_size is not None:
+            check_encodable(*self.image_size, self.vcodec)
 
 
 @dataclass(frozen=True)
@@ -189,26 +191,6 @@ class RecordSummary:
 
 
 # ----------------------------------------------------------------------------- helpers
-@contextlib.contextmanager
-def _scratch_datasets_cache() -> Iterator[None]:
-    """Point HF ``datasets``' cache at a throw-away folder while LeRobot re-reads the metadata.
-
-    ``resume()`` loads ``meta/episodes`` through ``datasets``, which caches an Arrow copy per
-    call; one call per episode would otherwise leave O(n²) cache behind. The loaded tables stay
-    valid after the folder is deleted (they are memory-mapped; POSIX keeps unlinked files alive).
-    """
-    import datasets
-
-    old = datasets.config.HF_DATASETS_CACHE
-    tmp = tempfile.mkdtemp(prefix="chip_vla_hfds_")
-    datasets.config.HF_DATASETS_CACHE = Path(tmp)
-    try:
-        yield
-    finally:
-        datasets.config.HF_DATASETS_CACHE = old
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
 def _payload_files(root: Path) -> set[str]:
     out: set[str] = set()
     for sub in _PAYLOAD_DIRS:
@@ -242,6 +224,40 @@ def _remove_staging(root: Path) -> list[str]:
     return removed
 
 
+def _episode_meta_files(root: Path) -> list[Path]:
+    def key(p: Path) -> tuple[int, int]:
+        return int(p.parent.name.split("-")[-1]), int(p.stem.split("-")[-1])
+
+    return sorted((root / "meta/episodes").glob("chunk-*/file-*.parquet"), key=key)
+
+
+def _consolidate_episode_meta(root: Path) -> tuple[str, list[Path]]:
+    """Merge all ``meta/episodes`` files into the newest one (atomic replace); returns it and the old ones.
+
+    LeRobot starts a new episode-metadata file on every resume, and re-reading N small files
+    costs ~20 ms each; one file keeps re-opening the dataset O(1) in the number of files. The
+    caller deletes the old files only after the commit, so a crash leaves either the old or
+    the new layout, and :func:`repair` removes the other.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    files = _episode_meta_files(root)
+    target = files[-1]
+    if len(files) > 1:
+        tables = [pq.read_table(f) for f in files]
+        names = tables[-1].schema.names
+        table = pa.concat_tables([t.select(names) for t in tables])
+        chunk, file = int(target.parent.name.split("-")[-1]), int(target.stem.split("-")[-1])
+        for col, val in (("meta/episodes/chunk_index", chunk), ("meta/episodes/file_index", file)):
+            i = table.schema.get_field_index(col)
+            table = table.set_column(i, col, pa.array([val] * len(table), type=table.schema.field(col).type))
+        tmp = target.with_name(f".{target.name}.tmp")
+        pq.write_table(table, tmp, compression="snappy")
+        os.replace(tmp, target)
+    return target.relative_to(root).as_posix(), files[:-1]
+
+
 def repair(root: Path | str) -> list[str]:
     """Bring a recording back to its last committed episode; returns the removed paths.
 
@@ -256,7 +272,7 @@ def repair(root: Path | str) -> list[str]:
     if meta is None or meta.commit is None:
         raise FormatError(root / "meta/chip_vla.json", "commit", "missing",
                           "a dataset written by chip_vla's recorder (it keeps a commit record to resume from)")
-    owned = {f for e in meta.episodes for f in e.files}
+    owned = {f for e in meta.episodes for f in e.files} | set(meta.commit.get("episode_meta_files", []))
     removed = _remove_staging(root)
     for rel in sorted(_payload_files(root) - owned):
         (root / rel).unlink()
@@ -267,7 +283,7 @@ def repair(root: Path | str) -> list[str]:
             for p in sorted((q for q in d.rglob("*") if q.is_dir()), key=lambda q: -len(q.parts)):
                 with contextlib.suppress(OSError):
                     p.rmdir()
-    snap = meta.commit
+    snap = {k: meta.commit.get(k) for k in ("info", "stats", "tasks")}
     if _metadata_snapshot(root) != snap:
         removed.append("meta/info.json, meta/stats.json, meta/tasks.parquet (restored)")
         (root / "meta/info.json").write_text(json.dumps(snap["info"], indent=4), encoding="utf-8")
@@ -285,6 +301,18 @@ def repair(root: Path | str) -> list[str]:
     if removed:
         log.warning("repaired %s: removed %d uncommitted item(s): %s", root, len(removed), removed)
     return removed
+
+
+MIN_SVTAV1_SIZE = 32  # libsvtav1 kills the process with SIGFPE below this (measured: 16, 24 px crash)
+
+
+def check_encodable(height: int, width: int, vcodec: str) -> None:
+    """Refuse image sizes the video encoder cannot take (odd sizes with yuv420p, tiny AV1 frames)."""
+    if height % 2 or width % 2:
+        raise ValueError(f"image size {height}x{width} must be even (yuv420p video)")
+    if vcodec == "libsvtav1" and min(height, width) < MIN_SVTAV1_SIZE:
+        raise ValueError(f"image size {height}x{width} is below {MIN_SVTAV1_SIZE} px, which crashes libsvtav1; "
+                         "use a larger image or RecorderConfig(vcodec='h264')")
 
 
 # ----------------------------------------------------------------------------- recorder
@@ -312,9 +340,7 @@ class DatasetRecorder:
                 raise OutputExistsError(self.root, "", "the output already exists",
                                         "a new folder, or resume=True (--resume) to continue its recording")
             self.repaired = repair(self.root)
-            meta = load_chip_meta(self.root)
-            assert meta is not None  # repair() checked it
-            self.meta = meta
+            self.meta = load_chip_meta(self.root) or ChipMeta()  # repair() raised if it were missing
             self._image_size: tuple[int, int] | None = self._image_size_on_disk()
             if self.config.image_size is not None and tuple(self.config.image_size) != self._image_size:
                 raise ShapeError(self.root / "meta/info.json", C.OBS_IMAGE_LEFT,
@@ -347,6 +373,7 @@ class DatasetRecorder:
         """Create the empty dataset under a temp name, write the sidecar, rename into place."""
         from lerobot.datasets import LeRobotDataset
 
+        check_encodable(height, width, self.config.vcodec)
         if self.root.exists():
             self.root.rmdir()  # empty (checked in __init__)
         tmp = self.root.with_name(f".{self.root.name}.creating-{os.getpid()}")
@@ -355,7 +382,7 @@ class DatasetRecorder:
             ds = LeRobotDataset.create(F.REPO_ID, self.config.fps, F.chip_features(height, width), root=tmp,
                                        robot_type=self.config.robot_type, use_videos=True)
             ds.finalize()
-            self.meta.commit = _metadata_snapshot(tmp)
+            self.meta.commit = {**_metadata_snapshot(tmp), "episode_meta_files": []}
             save_chip_meta(tmp, self.meta)
             os.rename(tmp, self.root)
         except BaseException:
@@ -368,7 +395,7 @@ class DatasetRecorder:
         from lerobot.datasets import LeRobotDataset
 
         enc = RGBEncoderConfig(vcodec=self.config.vcodec, crf=self.config.crf, g=self.config.gop)
-        with _scratch_datasets_cache():
+        with scratch_datasets_cache(), quiet_datasets():
             return LeRobotDataset.resume(
                 F.REPO_ID, root=self.root, video_backend="pyav", rgb_encoder=enc,
                 encoder_threads=self.config.encoder_threads,
@@ -454,18 +481,22 @@ class DatasetRecorder:
                 raise RuntimeError("LeRobot's episode buffer layout changed; chip_vla.data.recorder needs updating")
             buf["task"] = [instruction] * n
             buf[C.EPISODE_SUCCESS] = [np.array([bool(res.success)])] * n
-            self._ds.save_episode()
-            self._ds.finalize()
+            with quiet_datasets():
+                self._ds.save_episode()
+                self._ds.finalize()
             self._verify_videos(n)
-            files = sorted(_payload_files(self.root) - self._files_before)
+            meta_file, old_meta_files = _consolidate_episode_meta(self.root)
+            files = sorted(f for f in _payload_files(self.root) - self._files_before if not f.startswith("meta/"))
             rec = EpisodeRecord(index=spec.index, length=n, success=bool(res.success), instruction=instruction,
                                 task_id=self.config.task_id, seed=spec.seed, attempt=spec.attempt,
                                 assists={a: bool(on) for a, on in zip(F.ASSIST_NAMES, self._assists_any, strict=True)},
                                 info=dict(res.info), files=files)
             self.meta.episodes.append(rec)
             self.meta.next_attempt = max(self.meta.next_attempt, spec.attempt + 1)
-            self.meta.commit = _metadata_snapshot(self.root)
+            self.meta.commit = {**_metadata_snapshot(self.root), "episode_meta_files": [meta_file]}
             save_chip_meta(self.root, self.meta)  # <- commit point
+            for old in old_meta_files:
+                old.unlink(missing_ok=True)
         except BaseException:
             self._ds = None
             self._spec = None

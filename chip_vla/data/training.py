@@ -1,0 +1,170 @@
+"""The training view: samples of (stereo images, state, instruction, action chunk) for the policy.
+
+This is the contract ``chip_vla.model`` trains on. A sample is one frame ``t`` of one episode:
+
+| key (chip_vla.constants) | value |
+|---|---|
+| ``BATCH_IMAGES`` | uint8 tensor (2, 3, H, W), [left, right], H = W = ``image_size`` |
+| ``BATCH_STATE`` | float32 tensor (58,), raw SI values at t |
+| ``BATCH_ACTION`` | float32 tensor (chunk, 35), raw actions t … t+chunk−1, past the episode end padded by repeating its last action |
+| ``BATCH_ACTION_PAD`` | bool tensor (chunk,), True where padded |
+| ``BATCH_INSTRUCTION`` | str |
+| ``BATCH_TASK_INDEX`` | int, index into ``ChunkDataset.instructions`` |
+| ``BATCH_EMBODIMENT`` | int, ``embodiment_id`` (0 for the G1) |
+
+Values are **not** normalised; ``ChunkDataset.stats`` (:class:`~chip_vla.data.stats.DatasetStats`)
+holds the ranges, computed over all episodes of all roots (train and val alike, so both splits
+normalise the same way). The train/val split is by episode, seeded, per root (so every root
+is represented in both). Images come from the decoded-frame cache
+(:mod:`chip_vla.data.frame_cache`), built on first use; no video is decoded per batch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from chip_vla import constants as C
+from chip_vla.data.errors import FpsMismatchError
+from chip_vla.data.frame_cache import FrameCache
+from chip_vla.data.reader import open_dataset
+from chip_vla.data.stats import DatasetStats, Mode, compute_stats
+from chip_vla.data.validate import check_action_ranges
+
+Split = Literal["train", "val", "all"]
+
+
+@dataclass(frozen=True)
+class EpisodeEntry:
+    """One episode of the view: its root, index in that dataset, split, and rows in the view's arrays."""
+
+    root: Path
+    episode_index: int
+    split: str
+    start: int  # first row in the concatenated arrays
+    length: int
+    instruction: str
+
+
+def split_episodes(n: int, val_fraction: float, seed: int) -> np.ndarray:
+    """Boolean mask (n,) of validation episodes: a seeded permutation's first round(f·n) (>= 1 when f > 0, n >= 2)."""
+    if not 0.0 <= val_fraction < 1.0:
+        raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
+    n_val = int(round(val_fraction * n))
+    if val_fraction > 0 and n >= 2:
+        n_val = min(max(n_val, 1), n - 1)
+    mask = np.zeros(n, dtype=bool)
+    mask[np.random.default_rng(seed).permutation(n)[:n_val]] = True
+    return mask
+
+
+class ChunkDataset(torch.utils.data.Dataset):
+    """Action-chunk samples over one or more chip_vla datasets (see the module doc).
+
+    roots: dataset folder(s); their episodes are concatenated in the given order.
+    split: "train", "val" or "all" episodes. chunk: action horizon H.
+    image_size: training resolution (square) [px]. val_fraction / seed: the episode split.
+    cache_dir: where decoded frames are cached (default ``$CHIP_VLA_CACHE`` or ~/.cache/chip_vla).
+    stats_mode: "quantile" (q01/q99) or "minmax" ranges for normalisation.
+    """
+
+    def __init__(self, roots: Path | str | Sequence[Path | str], split: Split = "train", chunk: int = C.CHUNK,
+                 image_size: int = 96, val_fraction: float = 0.1, seed: int = 0, cache_dir: Path | None = None,
+                 stats_mode: Mode = "quantile", embodiment_id: int = 0) -> None:
+        if split not in ("train", "val", "all"):
+            raise ValueError(f"split must be 'train', 'val' or 'all', got {split!r}")
+        if chunk < 1 or image_size < 1:
+            raise ValueError(f"chunk and image_size must be >= 1, got {chunk}, {image_size}")
+        root_list = [roots] if isinstance(roots, str | Path) else list(roots)
+        if not root_list:
+            raise ValueError("roots is empty")
+        self.chunk = chunk
+        self.image_size = image_size
+        self.embodiment_id = embodiment_id
+        self.split = split
+        self.fps: int | None = None
+        states, actions, ep_entries, instr_rows = [], [], [], []
+        self.instructions: list[str] = []
+        self.caches: list[FrameCache] = []
+        cache_offsets = [0]
+        row = 0
+        for root in root_list:
+            reader = open_dataset(root)
+            reader.check_chip_schema()
+            if self.fps is None:
+                self.fps = reader.fps
+            elif reader.fps != self.fps:
+                raise FpsMismatchError(reader.info_path, "fps", f"is {reader.fps}",
+                                       f"{self.fps} like the first root ({root_list[0]})")
+            is_val = split_episodes(len(reader.episodes), val_fraction, seed)
+            for ep, val in zip(reader.episodes, is_val, strict=True):
+                cols = reader.read_columns(ep, [C.OBS_STATE, C.ACTION, "task_index"])
+                check_action_ranges(cols[C.ACTION], ep.data_path)
+                task_idx = cols["task_index"].astype(np.int64).reshape(-1)
+                ep_instr = [reader.task_of(int(t), ep.data_path) for t in task_idx]
+                for s in dict.fromkeys(ep_instr):
+                    if s not in self.instructions:
+                        self.instructions.append(s)
+                instr_rows.append(np.array([self.instructions.index(s) for s in ep_instr], dtype=np.int64))
+                states.append(cols[C.OBS_STATE].astype(np.float32))
+                actions.append(cols[C.ACTION].astype(np.float32))
+                ep_entries.append(EpisodeEntry(reader.root, ep.index, "val" if val else "train", row, ep.length,
+                                               ep_instr[0]))
+                row += ep.length
+            self.caches.append(FrameCache.build_or_open(reader, image_size, cache_dir))
+            cache_offsets.append(row)
+        self.episodes: list[EpisodeEntry] = ep_entries
+        self._state = np.concatenate(states)  # (N, 58)
+        self._action = np.concatenate(actions)  # (N, 35)
+        self._task = np.concatenate(instr_rows)  # (N,)
+        self._cache_offsets = np.asarray(cache_offsets)
+        self.stats: DatasetStats = compute_stats(self._state, self._action, stats_mode, num_episodes=len(ep_entries))
+        # per-row episode end (exclusive) and the rows of this split
+        self._ep_end = np.empty(row, dtype=np.int64)
+        rows = []
+        for e in ep_entries:
+            self._ep_end[e.start:e.start + e.length] = e.start + e.length
+            if split == "all" or e.split == split:
+                rows.append(np.arange(e.start, e.start + e.length))
+        self._rows = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
+
+    # ------------------------------------------------------------------ info
+    @property
+    def num_episodes(self) -> int:
+        return sum(1 for e in self.episodes if self.split == "all" or e.split == self.split)
+
+    @property
+    def cache_bytes(self) -> int:
+        return sum(c.nbytes for c in self.caches)
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    # ------------------------------------------------------------------ samples
+    def _images(self, g: int) -> np.ndarray:
+        c = int(np.searchsorted(self._cache_offsets, g, side="right") - 1)
+        return self.caches[c][g - self._cache_offsets[c]]  # (2, 3, H, W)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"sample {i} out of range for {len(self)} samples")
+        g = int(self._rows[i])
+        end = int(self._ep_end[g])
+        idx = np.arange(g, g + self.chunk)
+        pad = idx >= end
+        idx = np.minimum(idx, end - 1)
+        return {
+            C.BATCH_IMAGES: torch.from_numpy(np.array(self._images(g))),  # (2, 3, H, W) uint8
+            C.BATCH_STATE: torch.from_numpy(self._state[g].copy()),  # (58,)
+            C.BATCH_ACTION: torch.from_numpy(self._action[idx]),  # (H, 35)
+            C.BATCH_ACTION_PAD: torch.from_numpy(pad),  # (H,)
+            C.BATCH_INSTRUCTION: self.instructions[int(self._task[g])],
+            C.BATCH_TASK_INDEX: int(self._task[g]),
+            C.BATCH_EMBODIMENT: self.embodiment_id,
+        }
+
