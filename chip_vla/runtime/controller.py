@@ -79,6 +79,7 @@ class ImpedanceConfig:
     k_max: float = 4000.0  # stiffest translational stiffness (1/k = 0) [N/m]
     k_min: float = 1.0 / COMPLIANCE_MAX  # softest, at 1/k = 0.05 [N/m]
     k_rot: float = 25.0  # rotational stiffness [N m/rad]
+    max_force: float = 40.0  # spring force bound [N] (the arm motors saturate beyond ~this)
     zeta: float = 0.9  # damping ratio of the translational spring
     rot_damping: float = 0.6  # [N m s/rad]
     eff_mass: float = 1.2  # effective hand mass for the damping law [kg]
@@ -307,6 +308,9 @@ class ModelBasedController:
             Jp = jp[:, dof[cols]]
             Jr = jr[:, dof[cols]]
             F = K @ (x_d - x_w)
+            fn = float(np.linalg.norm(F))
+            if fn > imp.max_force:  # bounded spring force (a stiff switch far from the target)
+                F *= imp.max_force / fn
             M_rot = imp.k_rot * rot_error_w(R_d, R_w)
             tau_task = Jp.T @ F + Jr.T @ M_rot
             # null-space posture (statically consistent projector)

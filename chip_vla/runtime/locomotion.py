@@ -29,7 +29,7 @@ def wrap(a: float) -> float:
 class PlannerConfig:
     """Lower-body planner parameters."""
 
-    min_height: float = 0.45  # lowest pelvis height command [m]
+    min_height: float = 0.50  # lowest pelvis height command [m] (ankle dorsiflexion limit below)
     max_height: float = 0.79  # highest pelvis height command [m]
     max_speed: float = 0.6  # |vx|, |vy| limit [m/s]
     max_yaw_rate: float = 1.0  # [rad/s]
@@ -42,6 +42,8 @@ class PlannerConfig:
     com_offset_limit: float = 0.08  # |pelvis offset| correction limit [m]
     pelvis_x_offset: float = 0.0  # desired CoM x relative to the feet centre [m]
     move_threshold: float = 0.02  # commands below this count as standing
+    stand_height: float = 0.74  # nominal standing pelvis height [m]
+    squat_pitch_gain: float = 1.6  # forward pelvis pitch per metre below stand_height [rad/m]
 
 
 @dataclass
@@ -50,6 +52,7 @@ class PlannerOutput:
     foot_rot_r: np.ndarray  # (2, 3, 3)
     root_pos_w: np.ndarray  # (3,) desired pelvis position
     root_yaw_w: float  # desired pelvis yaw
+    root_pitch: float  # desired pelvis pitch (forward lean when squatting) [rad]
     stepping: bool
 
 
@@ -140,7 +143,9 @@ class LowerBodyPlanner:
         root_xy = target_com - com_minus_root + np.clip(c.com_kp * err, -0.05, 0.05) + self.com_int
         root_w = np.array([root_xy[0], root_xy[1], self.height])
 
-        R_root_w = yaw_matrix(yaw)
+        pitch = float(np.clip(c.squat_pitch_gain * (c.stand_height - self.height), 0.0, 0.6))
+        cp, sp = np.cos(pitch), np.sin(pitch)
+        R_root_w = yaw_matrix(yaw) @ np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
         foot_pos_r = np.stack([R_root_w.T @ (self.feet_w[k] - root_w) for k in range(2)])
         foot_rot_r = np.stack([R_root_w.T @ yaw_matrix(self.feet_yaw[k]) for k in range(2)])
-        return PlannerOutput(foot_pos_r, foot_rot_r, root_w, yaw, self.swing >= 0)
+        return PlannerOutput(foot_pos_r, foot_rot_r, root_w, yaw, pitch, self.swing >= 0)

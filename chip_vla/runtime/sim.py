@@ -129,8 +129,7 @@ class G1Sim:
             b = self.g1.root_body
             d.mocap_pos[self._mocap] = d.xpos[b]
             d.mocap_quat[self._mocap] = d.xquat[b]
-            self.m.eq_data[self._weld, 3:6] = 0.0
-            self.m.eq_data[self._weld, 6:10] = [1, 0, 0, 0]
+            self.m.eq_data[self._weld, 0:10] = [0, 0, 0, 0, 0, 0, 1, 0, 0, 0]  # anchor, relpos, relquat
         if on and mode == "walk":
             d.mocap_pos[self._mocap] = root_pos_w
             d.mocap_quat[self._mocap] = [np.cos(root_yaw / 2), 0, 0, np.sin(root_yaw / 2)]
