@@ -320,13 +320,13 @@ def locomotion_trial(kind: str = "turn", assist: str = "walk", g1: G1Model | Non
     R0 = loop.sim.d.xmat[loop.g1.root_body].reshape(3, 3).copy()
     p0 = loop.sim.d.xpos[loop.g1.root_body].copy()
     if kind == "turn":
-        base, secs = BaseCommand(yaw_rate=0.5, height=hold.base.height), np.pi / 2 / 0.5
+        base, secs = BaseCommand(yaw_rate=0.5, height=hold.base.height), np.pi / 2 / 0.5 + 0.2
     elif kind == "walk":
         base, secs = BaseCommand(vx=0.25, height=hold.base.height), 1.0 / 0.25
     else:
         raise ValueError(f"unknown locomotion trial {kind!r}; trials are: turn, walk")
     hmin, fell = 10.0, False
-    for b, s in ((base, secs), (BaseCommand(height=hold.base.height), 2.0)):
+    for b, s in ((base, secs), (BaseCommand(height=hold.base.height), 4.0)):
         cmd = ControlInput(hold.targets, np.zeros(2), np.zeros(2), b)
         for _ in range(int(round(s / loop.control_dt))):
             loop.step(cmd)

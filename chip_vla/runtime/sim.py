@@ -33,6 +33,7 @@ class BaseAssistConfig:
 
     mode: AssistMode = "off"
     timeconst: float = 0.04  # weld softness: solref time constant [s] (larger = softer band)
+    release_after_s: float = 1.5  # mode 'walk': keep the band this long after the motion ends [s]
 
     def __post_init__(self) -> None:
         if self.mode not in ("off", "walk", "hold"):
@@ -58,6 +59,7 @@ class G1Sim:
         self._weld = mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_EQUALITY, ASSIST_WELD)
         self._mocap = self.m.body_mocapid[g1.body(ASSIST_ANCHOR)]
         self._coupling: list = []
+        self._last_motion_t = -1e9
         self._ctrl0 = np.zeros(self.m.nu)
         self.m.eq_solref[self._weld] = [self.assist_cfg.timeconst, 1.0]
         self.reset()
@@ -79,6 +81,7 @@ class G1Sim:
         self.assist_active = False
         self._assist_target = None
         self.d.eq_active[self._weld] = 0
+        self._last_motion_t = -1e9
         mujoco.mj_forward(self.m, self.d)
         return self.proprio()
 
@@ -122,8 +125,11 @@ class G1Sim:
         In mode ``hold`` the anchor stays where the pelvis was when the hold began.
         """
         mode = self.assist_cfg.mode
-        on = mode == "hold" or (mode == "walk" and active)
         d = self.d
+        if active:
+            self._last_motion_t = float(d.time)
+        recently = float(d.time) - self._last_motion_t <= self.assist_cfg.release_after_s
+        on = mode == "hold" or (mode == "walk" and recently)
         if on and not self.assist_active:
             # engage without a jump: relative pose zero, anchor at the pelvis
             b = self.g1.root_body
