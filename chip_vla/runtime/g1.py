@@ -113,6 +113,31 @@ def keyframe_qpos(name: str = "knees_bent") -> np.ndarray:
     return q
 
 
+def xyaxes_to_quat(xyaxes: Sequence[float]) -> np.ndarray:
+    """MJCF ``xyaxes`` (frame x and y axes) -> quaternion wxyz."""
+    x = np.asarray(xyaxes[0:3], float)
+    y = np.asarray(xyaxes[3:6], float)
+    x /= np.linalg.norm(x)
+    y -= x * (x @ y)
+    y /= np.linalg.norm(y)
+    R = np.column_stack([x, y, np.cross(x, y)])
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, R.reshape(9))
+    return q
+
+
+def euler_to_quat(euler: Sequence[float]) -> np.ndarray:
+    """Intrinsic xyz Euler angles [rad] (MJCF default ``eulerseq``) -> quaternion wxyz."""
+    q = np.array([1.0, 0, 0, 0])
+    for axis, a in zip(np.eye(3), euler, strict=True):
+        qa = np.empty(4)
+        mujoco.mju_axisAngle2Quat(qa, axis, float(a))
+        out = np.empty(4)
+        mujoco.mju_mulQuat(out, q, qa)
+        q = out
+    return q
+
+
 # ----------------------------------------------------------------------------- cameras
 @dataclass(frozen=True)
 class StereoCameraConfig:
@@ -154,8 +179,7 @@ def add_static_box(spec: mujoco.MjSpec, name: str, size: Sequence[float], pos: S
                    rgba: Sequence[float] = (0.8, 0.8, 0.8, 1), friction: float = 0.8,
                    euler: Sequence[float] = (0, 0, 0)) -> mujoco.MjsBody:
     """A fixed box (half sizes ``size``) in the world; returns its body."""
-    body = spec.worldbody.add_body(name=name, pos=list(pos))
-    body.alt.euler = list(euler)
+    body = spec.worldbody.add_body(name=name, pos=list(pos), quat=euler_to_quat(euler).tolist())
     body.add_geom(name=f"{name}_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(size), rgba=list(rgba),
                   friction=[friction, 0.005, 0.0001], contype=WORLD_CONTYPE, conaffinity=WORLD_CONAFFINITY)
     return body
@@ -316,8 +340,7 @@ def build_spec(config: G1ModelConfig | None = None, scene: Scene | None = None) 
     cam = cfg.cameras
     for side, sgn in (("left", 1.0), ("right", -1.0)):
         p = np.asarray(cam.pos_in_torso) + np.array([0.0, sgn * cam.baseline_m / 2, 0.0])
-        c = torso.add_camera(name=side, pos=p.tolist(), fovy=cam.fovy_deg)
-        c.alt.xyaxes = list(cam.xyaxes())
+        torso.add_camera(name=side, pos=p.tolist(), fovy=cam.fovy_deg, quat=xyaxes_to_quat(cam.xyaxes()).tolist())
 
     # world: floor, lights, scene camera
     spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,

@@ -23,6 +23,10 @@ from chip_vla.runtime.types import MotorCommand, Proprio
 AssistMode = Literal["off", "walk", "hold"]
 
 
+_BAD_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                 mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADCTRL)
+
+
 class SimulationError(RuntimeError):
     """The physics diverged (NaN/inf in the state) or the sim was misused."""
 
@@ -82,6 +86,7 @@ class G1Sim:
         self._assist_target = None
         self.d.eq_active[self._weld] = 0
         self._last_motion_t = -1e9
+        self._bad_counts = [int(self.d.warning[w].number) for w in _BAD_WARNINGS]
         mujoco.mj_forward(self.m, self.d)
         return self.proprio()
 
@@ -163,10 +168,13 @@ class G1Sim:
                 mujoco.mj_step(self.m, d)
         else:
             mujoco.mj_step(self.m, self.d, nstep=n)
-        if not (np.all(np.isfinite(self.d.qpos)) and np.all(np.isfinite(self.d.qvel))):
-            bad = int(np.flatnonzero(~np.isfinite(self.d.qvel))[0]) if not np.all(np.isfinite(self.d.qvel)) else -1
-            raise SimulationError(f"simulation diverged at t={self.d.time:.3f} s (NaN/inf in the state, "
-                                  f"first bad dof {bad}); lower the gains or the timestep")
+        # MuJoCo resets the data by itself when the state blows up; its warning counters tell
+        counts = [int(self.d.warning[w].number) for w in _BAD_WARNINGS]
+        if counts != self._bad_counts or not (np.all(np.isfinite(self.d.qpos)) and np.all(np.isfinite(self.d.qvel))):
+            what = [w.name for w, a, b in zip(_BAD_WARNINGS, counts, self._bad_counts, strict=True) if a != b]
+            self._bad_counts = counts
+            raise SimulationError(f"simulation diverged at t={self.d.time:.3f} s (NaN/inf/huge values: "
+                                  f"{', '.join(what) or 'state'}); the trial cannot continue")
 
     def contact_force_on_body(self, body_ids: set[int]) -> float:
         """Sum of normal contact forces [N] on geoms of the given bodies."""
