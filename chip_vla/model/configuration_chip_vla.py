@@ -198,6 +198,9 @@ class TrainConfig:
         for name in ("keep_last", "val_batches", "num_workers"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name}={getattr(self, name)} must be >= 0")
+        if self.save_every % self.log_every:
+            raise ConfigError(f"save_every={self.save_every} must be a multiple of log_every={self.log_every} "
+                              "(a resumed run then logs the same loss windows)")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError(f"device={self.device!r}; valid: auto, cpu, cuda")
         if self.mixed_precision not in ("no", "bf16", "fp16"):

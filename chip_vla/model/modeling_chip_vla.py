@@ -94,6 +94,8 @@ class ChipVLAModel(nn.Module):
         """Flow-matching loss (masked MSE on the velocity) for one batch of normalised chunks."""
         cfg = self.cfg
         B = action_n.shape[0]
+        if is_pad is not None:
+            action_n = fill_padded(action_n, is_pad)
         if generator is None:
             noise = torch.randn_like(action_n)  # (B, H, A)
         else:
@@ -116,6 +118,18 @@ class ChipVLAModel(nn.Module):
             return self.velocity(x, bucket, state_tok, context, emb)
 
         return fm.euler_integrate(v, noise, n)
+
+
+def fill_padded(action: Tensor, is_pad: Tensor) -> Tensor:
+    """Replace padded steps (B, H) of ``action`` (B, H, A) by the last valid step before them.
+
+    The loss ignores padded steps, but they are part of the noisy input x_t; filling them makes
+    training independent of whatever values the dataset put there (the robot holds its last target).
+    """
+    H = action.shape[1]
+    steps = torch.arange(H, device=action.device).expand_as(is_pad)  # (B, H)
+    last_valid = torch.where(is_pad, torch.zeros_like(steps), steps).cummax(dim=1).values  # (B, H)
+    return torch.gather(action, 1, last_valid.unsqueeze(-1).expand_as(action))
 
 
 class ChunkPredictor(nn.Module):

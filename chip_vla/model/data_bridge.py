@@ -1,0 +1,94 @@
+"""The model's view of training data: splits, statistics, instructions, and a feature check.
+
+``chip_vla.data.training.ChunkDataset`` provides the samples (dicts of BATCH_* keys); this
+module only opens it and checks that its features match the config before a run writes anything.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch.utils.data import Dataset
+
+from chip_vla.constants import (
+    BATCH_ACTION,
+    BATCH_ACTION_PAD,
+    BATCH_EMBODIMENT,
+    BATCH_IMAGES,
+    BATCH_INSTRUCTION,
+    BATCH_STATE,
+)
+from chip_vla.model.configuration_chip_vla import ChipVLAConfig, TrainConfig
+from chip_vla.model.errors import DatasetMismatchError
+from chip_vla.model.processor_chip_vla import NormStats
+
+
+@dataclass
+class TrainingData:
+    """Train / validation splits with the statistics of the training split."""
+
+    train: Dataset
+    val: Dataset | None
+    stats: NormStats
+    instructions: list[str]
+    source: str  # names the dataset(s) in error messages
+
+
+def load_training_data(roots: list[Path], model_cfg: ChipVLAConfig, train_cfg: TrainConfig,
+                       cache_dir: Path | None = None) -> TrainingData:
+    """Open ``roots`` as chip_vla datasets (episodes held out by ``val_fraction``) and check them."""
+    from chip_vla.data.training import ChunkDataset
+
+    source = ", ".join(str(r) for r in roots)
+    kw = dict(chunk=model_cfg.chunk_size, image_size=model_cfg.image_size, val_fraction=train_cfg.val_fraction,
+              seed=train_cfg.seed, cache_dir=cache_dir)
+    train = ChunkDataset([Path(r) for r in roots], split="train", **kw)
+    val = ChunkDataset([Path(r) for r in roots], split="val", **kw)
+    if len(val) == 0:
+        val = None
+    stats = NormStats.from_dataset_stats(train.stats, f"{source} (statistics)")
+    instructions = list(dict.fromkeys(list(train.instructions) + (list(val.instructions) if val else [])))
+    data = TrainingData(train=train, val=val, stats=stats, instructions=instructions, source=source)
+    check_features(data, model_cfg)
+    return data
+
+
+def check_features(data: TrainingData, cfg: ChipVLAConfig) -> None:
+    """Raise :class:`DatasetMismatchError` naming the dataset and field when a sample does not fit ``cfg``."""
+    if len(data.train) == 0:
+        raise DatasetMismatchError(f"{data.source}: the training split has no samples")
+    sample: dict[str, Any] = data.train[0]
+    src = data.source
+    for key in (BATCH_IMAGES, BATCH_STATE, BATCH_ACTION, BATCH_INSTRUCTION):
+        if key not in sample:
+            raise DatasetMismatchError(f"{src}: samples have no field {key!r} (fields: {', '.join(sample)})")
+    img = torch.as_tensor(sample[BATCH_IMAGES])
+    want = (cfg.n_cameras, 3, cfg.image_size, cfg.image_size)
+    if img.dim() != 4 or img.shape[0] != cfg.n_cameras:
+        raise DatasetMismatchError(f"{src}: field {BATCH_IMAGES!r} has {img.shape[0] if img.dim() else 0} "
+                                   f"camera(s) (shape {tuple(img.shape)}); config cameras={list(cfg.cameras)}")
+    if tuple(img.shape) != want:
+        raise DatasetMismatchError(f"{src}: field {BATCH_IMAGES!r} has shape {tuple(img.shape)}; config expects "
+                                   f"{want} (cameras, image_size={cfg.image_size})")
+    if img.dtype != torch.uint8:
+        raise DatasetMismatchError(f"{src}: field {BATCH_IMAGES!r} has dtype {img.dtype}, expected uint8")
+    state = torch.as_tensor(sample[BATCH_STATE])
+    if tuple(state.shape) != (cfg.state_dim,):
+        raise DatasetMismatchError(f"{src}: field {BATCH_STATE!r} has shape {tuple(state.shape)}; config "
+                                   f"state_dim={cfg.state_dim}")
+    action = torch.as_tensor(sample[BATCH_ACTION])
+    if tuple(action.shape) != (cfg.chunk_size, cfg.action_dim):
+        raise DatasetMismatchError(f"{src}: field {BATCH_ACTION!r} has shape {tuple(action.shape)}; config "
+                                   f"expects (chunk_size={cfg.chunk_size}, action_dim={cfg.action_dim})")
+    if BATCH_ACTION_PAD in sample and tuple(torch.as_tensor(sample[BATCH_ACTION_PAD]).shape) != (cfg.chunk_size,):
+        raise DatasetMismatchError(f"{src}: field {BATCH_ACTION_PAD!r} has shape "
+                                   f"{tuple(torch.as_tensor(sample[BATCH_ACTION_PAD]).shape)}; expected "
+                                   f"(chunk_size={cfg.chunk_size},)")
+    if BATCH_EMBODIMENT in sample and not 0 <= int(sample[BATCH_EMBODIMENT]) < cfg.num_embodiments:
+        raise DatasetMismatchError(f"{src}: field {BATCH_EMBODIMENT!r}={int(sample[BATCH_EMBODIMENT])} is outside "
+                                   f"[0, num_embodiments={cfg.num_embodiments})")
+    if not data.instructions:
+        raise DatasetMismatchError(f"{src}: the dataset lists no instructions ({BATCH_INSTRUCTION!r})")
