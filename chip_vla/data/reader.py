@@ -199,15 +199,18 @@ class DatasetReader:
         return self.tasks[task_index]
 
 
-def open_dataset(root: Path | str) -> DatasetReader:
-    """A reader for the LeRobot dataset at ``root`` (v3.0 or v2.x, chosen by meta/info.json)."""
+def open_dataset(root: Path | str, use_lerobot: bool = False) -> DatasetReader:
+    """A reader for the LeRobot dataset at ``root`` (v3.0 or v2.x, chosen by meta/info.json).
+
+    use_lerobot: for v3.0, resolve episodes through LeRobot's own metadata class (ingest does).
+    """
     root = Path(root)
     info = load_info(root)
     version = str(info["codebase_version"])
     if version.startswith("v3"):
         from chip_vla.data.lerobot_v3 import V3Reader
 
-        return V3Reader(root)
+        return V3Reader(root, use_lerobot=use_lerobot)
     if version.startswith("v2"):
         from chip_vla.data.lerobot_v21 import V21Reader
 

@@ -112,12 +112,13 @@ class EpisodeSpec:
     """What the recorder asks a source for.
 
     index: the episode index the episode gets if it is kept.
-    attempt: running attempt number (kept or not, across resumes); seed = config.seed + attempt.
+    attempt: running attempt number (kept or not, across resumes); seed = config.seed + attempt
+        (None for episodes that have no seed, e.g. ingested ones).
     """
 
     index: int
     attempt: int
-    seed: int
+    seed: int | None
 
 
 @dataclass(frozen=True)
