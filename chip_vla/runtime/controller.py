@@ -94,7 +94,7 @@ class ImpedanceConfig:
 class ControllerConfig:
     """Model-based compliant controller."""
 
-    control_dt: float = 0.01  # control period [s] (physics steps in between)
+    control_dt: float = 0.01  # control period [s] (physics steps in between; the arm coupling runs every step)
     impedance: ImpedanceConfig = field(default_factory=ImpedanceConfig)
     ik: IKConfig = field(default_factory=IKConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
