@@ -136,3 +136,26 @@ def test_nan_in_simulation_state_stops_the_sim(g1):
     loop.sim.d.qvel[10] = np.nan
     with pytest.raises(SimulationError, match="diverged"):
         loop.sim.step(1)
+
+
+def test_unidirectional_compliance_along_hand_axis(g1):
+    import dataclasses
+
+    from chip_vla.runtime.controller import ControllerConfig, ImpedanceConfig, ModelBasedController
+    from chip_vla.runtime.loop import SimControlLoop
+    from chip_vla.runtime.sim import BaseAssistConfig
+
+    cfg = ControllerConfig(impedance=dataclasses.replace(ImpedanceConfig(), unidirectional=True))
+    loop = SimControlLoop(g1, ModelBasedController(g1, cfg), assist=BaseAssistConfig(mode="hold"))
+    loop.reset()
+    hold = ex.move_to(loop, ex.PUSH_POSE)
+    ex.run_for(loop, hold, 0.5)
+    R = loop.sim.d.site_xmat[g1.site("right_wrist")].reshape(3, 3)
+    n = R @ np.array(cfg.impedance.axis)
+    across = np.cross(n, [0.0, 0.0, 1.0])
+    across /= np.linalg.norm(across)
+    along = ex.push_trial(loop, hold, 1, 0.02, 2.0 * n)
+    ex.run_for(loop, hold, 1.0)
+    side = ex.push_trial(loop, hold, 1, 0.02, 5.0 * across)
+    assert along.rel_err is not None and along.rel_err <= 0.15, along
+    assert abs(side.along) <= 0.005, side  # stiff across the compliant axis
