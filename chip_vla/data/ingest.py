@@ -16,6 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from chip_vla import constants as C
 from chip_vla.data.atomic import atomic_output_dir
 from chip_vla.data.errors import EmptyEpisodeError, MappingError
@@ -93,6 +95,9 @@ def ingest(src: Path | str, out: Path | str, mapping: Path | str | dict[str, Any
         needed = list(dict.fromkeys([*rm.columns, *(["task_index"] if "task_index" in reader.features else [])]))
         for k, ep in enumerate(reader.episodes):
             cols = reader.read_columns(ep, needed)
+            if "task_index" in cols:
+                for t in np.unique(cols["task_index"]):
+                    reader.task_of(int(t), ep.data_path)
             arrays = rm.apply(cols, ep.length, ep.data_path)
             for key in (C.OBS_STATE, C.ACTION, C.CONTACT_FORCE):
                 check_finite(arrays[key], ep.data_path, f"{key} (after mapping {file})")

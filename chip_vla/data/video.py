@@ -106,6 +106,8 @@ def encode_mp4(frames: Iterable[np.ndarray], path: Path | str, fps: int, codec: 
                 opts = {"g": str(gop)}
                 if codec in ("libx264", "libx265", "libsvtav1"):
                     opts["crf"] = str(crf)
+                if codec == "libx264":
+                    opts["x264-params"] = "log-level=error"  # its per-file statistics otherwise go to stderr
                 stream.options = opts
             frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")
             frame.pts = n
