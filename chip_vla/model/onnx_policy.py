@@ -17,6 +17,7 @@ normalisation ranges and the feature of every instruction the checkpoint knows.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +59,9 @@ def export_onnx(policy: ChipVLAPolicy, out: str | Path, check: bool = True) -> d
     cfg = policy.config
     inputs = example_inputs(cfg)
     tmp = out.with_name(f".{out.name}.tmp")
-    with torch.no_grad():
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", category=DeprecationWarning)  # the legacy exporter is the one we want
+        warnings.simplefilter("ignore", category=torch.jit.TracerWarning)  # shape checks traced as constants
         torch.onnx.export(policy.predictor, inputs, str(tmp), input_names=INPUT_NAMES, output_names=OUTPUT_NAMES,
                           dynamic_axes={n: {0: "batch"} for n in INPUT_NAMES + OUTPUT_NAMES}, opset_version=OPSET,
                           dynamo=False)

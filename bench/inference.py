@@ -1,0 +1,98 @@
+"""Inference latency of one action chunk: torch vs onnxruntime, batch 1, 1 thread, default config.
+
+A chunk is the whole prediction: VL tokens once, 4 Euler steps of the DiT over 16 steps,
+un-normalisation and post-processing. Both policies are called through the same
+``predict_action_chunk`` API on the same observation and noise.
+
+    .venv/bin/python bench/inference.py [--checkpoint runs/NAME] [--iters 200]
+
+Prints a table, then ONE JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from chip_vla import layout  # noqa: E402
+from chip_vla.constants import BATCH_IMAGES, BATCH_INSTRUCTION, BATCH_STATE  # noqa: E402
+from chip_vla.model.checkpoint import load_policy  # noqa: E402
+from chip_vla.model.configuration_chip_vla import ChipVLAConfig  # noqa: E402
+from chip_vla.model.modeling_chip_vla import ChipVLAPolicy  # noqa: E402
+from chip_vla.model.onnx_policy import OnnxPolicy, export_onnx  # noqa: E402
+from chip_vla.model.processor_chip_vla import NormStats  # noqa: E402
+
+TARGET_ONNX_P50_MS = 25.0
+
+
+def _timings(fn, iters: int, warmup: int = 10) -> np.ndarray:
+    for _ in range(warmup):
+        fn()
+    out = np.empty(iters)
+    for i in range(iters):
+        t0 = time.perf_counter()
+        fn()
+        out[i] = (time.perf_counter() - t0) * 1000.0
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint", type=Path, default=None, help="run/checkpoint dir (default: fresh default config)")
+    ap.add_argument("--iters", type=int, default=200)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    if args.checkpoint is not None:
+        policy = load_policy(args.checkpoint)
+    else:
+        stats = NormStats(np.full(layout.STATE_DIM, -1.0), np.full(layout.STATE_DIM, 1.0),
+                          np.full(layout.ACTION_DIM, -1.0), np.full(layout.ACTION_DIM, 1.0))
+        policy = ChipVLAPolicy.create(ChipVLAConfig(), stats, ["wipe the whiteboard"])
+    policy.eval()
+    cfg = policy.config
+    with tempfile.TemporaryDirectory() as d:
+        report = export_onnx(policy, Path(d) / "policy.onnx")
+        onnx = OnnxPolicy.load(Path(d) / "policy.onnx", threads=1)
+        g = torch.Generator().manual_seed(0)
+        obs = {BATCH_IMAGES: torch.randint(0, 256, (1, cfg.n_cameras, 3, cfg.image_size, cfg.image_size),
+                                           generator=g, dtype=torch.uint8),
+               BATCH_STATE: torch.rand(1, cfg.state_dim, generator=g) * 2 - 1,
+               BATCH_INSTRUCTION: cfg.instructions[0]}
+        noise = torch.randn(1, cfg.chunk_size, cfg.action_dim, generator=g)
+        t_torch = _timings(lambda: policy.predict_action_chunk(obs, noise=noise), args.iters)
+        t_onnx = _timings(lambda: onnx.predict_action_chunk(obs, noise=noise), args.iters)
+    res = {
+        "torch_chunk_ms_p50": round(float(np.percentile(t_torch, 50)), 3),
+        "torch_chunk_ms_p99": round(float(np.percentile(t_torch, 99)), 3),
+        "onnx_chunk_ms_p50": round(float(np.percentile(t_onnx, 50)), 3),
+        "onnx_chunk_ms_p99": round(float(np.percentile(t_onnx, 99)), 3),
+        "torch_over_onnx_p50": round(float(np.percentile(t_torch, 50) / np.percentile(t_onnx, 50)), 3),
+        "params_m": round(policy.num_parameters() / 1e6, 3),
+        "parity_max_abs_diff": report["max_abs_diff"],
+        "batch": 1, "chunk": cfg.chunk_size, "flow_steps": cfg.num_inference_steps, "threads": 1,
+        "image_size": cfg.image_size, "hidden_size": cfg.hidden_size, "num_layers": cfg.num_layers,
+        "target_onnx_p50_ms": TARGET_ONNX_P50_MS,
+        "meets_target": bool(np.percentile(t_onnx, 50) <= TARGET_ONNX_P50_MS),
+        "iters": args.iters,
+    }
+    print(f"{'backend':<8} {'p50 [ms]':>10} {'p99 [ms]':>10}")
+    print(f"{'torch':<8} {res['torch_chunk_ms_p50']:>10.2f} {res['torch_chunk_ms_p99']:>10.2f}")
+    print(f"{'onnx':<8} {res['onnx_chunk_ms_p50']:>10.2f} {res['onnx_chunk_ms_p99']:>10.2f}")
+    print(f"params {res['params_m']} M, torch/onnx {res['torch_over_onnx_p50']}x, parity {res['parity_max_abs_diff']:.2e}")
+    print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

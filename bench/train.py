@@ -1,0 +1,86 @@
+"""Training throughput at the default config: samples/s and the share of step time spent waiting for data.
+
+Records a synthetic dataset at the default resolution (or uses ``--dataset``), then runs the real
+fine-tune loop (ChunkDataset -> DataLoader -> AdamW step) for ``--steps`` steps and averages the
+logged windows after the first (warm-up) one.
+
+    .venv/bin/python bench/train.py [--dataset DIR] [--steps 40] [--batch-size 64] [--num-workers 1]
+
+Prints a table, then ONE JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import torch  # noqa: E402
+
+from chip_vla.model.configuration_chip_vla import RunConfig, cpu_preset  # noqa: E402
+from chip_vla.model.data_bridge import load_training_data  # noqa: E402
+from chip_vla.model.run_logs import TRAIN_CSV, read_csv  # noqa: E402
+from chip_vla.model.training import finetune  # noqa: E402
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dataset", type=Path, default=None, help="chip_vla dataset (default: record a synthetic one)")
+    ap.add_argument("--steps", type=int, default=40)
+    ap.add_argument("--batch-size", type=int, default=None)
+    ap.add_argument("--num-workers", type=int, default=None)
+    ap.add_argument("--window", type=int, default=10, help="log window [steps]; the first window is warm-up")
+    args = ap.parse_args()
+    model, train = cpu_preset()
+    train = type(train)(**{**train.__dict__, "steps": args.steps, "log_every": args.window,
+                           "save_every": args.steps * args.window, "val_every": args.steps * 10,
+                           "batch_size": args.batch_size or train.batch_size,
+                           "num_workers": train.num_workers if args.num_workers is None else args.num_workers,
+                           "device": "auto"})
+    with tempfile.TemporaryDirectory() as d:
+        root = args.dataset
+        t0 = time.perf_counter()
+        if root is None:
+            from chip_vla.data.synthetic import make_synthetic_dataset
+
+            root = make_synthetic_dataset(Path(d) / "synthetic", n_episodes=10, frames_per_episode=60,
+                                          image_size=model.image_size, seed=0)
+        record_s = time.perf_counter() - t0
+        data = load_training_data([root], model, train, cache_dir=Path(d) / "cache")
+        data.val = None  # throughput only
+        t0 = time.perf_counter()
+        finetune(Path(d) / "run", data, RunConfig(model=model, train=train), progress=False)
+        wall = time.perf_counter() - t0
+        rows = read_csv(Path(d) / "run" / TRAIN_CSV)
+    timed = rows[1:] or rows
+    sps = sum(r["samples_per_s"] for r in timed) / len(timed)
+    wait = sum(r["data_wait_frac"] for r in timed) / len(timed)
+    res = {
+        "train_samples_per_s": round(sps, 2),
+        "data_wait_frac": round(wait, 4),
+        "step_s": round(train.batch_size / sps, 4),
+        "batch_size": train.batch_size,
+        "num_workers": train.num_workers,
+        "torch_threads": torch.get_num_threads(),
+        "device": "cuda" if torch.cuda.is_available() else "cpu",
+        "image_size": model.image_size,
+        "steps": args.steps,
+        "timed_steps": args.window * len(timed),
+        "run_wall_s": round(wall, 1),
+        "dataset_record_s": round(record_s, 1),
+        "target_data_wait_frac": 0.1,
+    }
+    print(f"{'step':>6} {'samples/s':>10} {'data wait':>10}")
+    for r in rows:
+        print(f"{int(r['step']):>6} {r['samples_per_s']:>10.1f} {r['data_wait_frac']:>10.3f}")
+    print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
