@@ -69,8 +69,12 @@ def test_keyframes_and_cameras(g1):
 
 def test_robot_does_not_self_collide_but_touches_world(g1):
     m = g1.model
-    robot = [i for i in range(m.ngeom) if m.geom(i).name.endswith("_collision")]
-    assert robot
+    robot = [i for i in range(m.ngeom) if m.geom(i).name.endswith("_collision")
+             and (m.geom_contype[i] or m.geom_conaffinity[i])]
+    feet = [m.geom(i).name for i in robot if "foot" in m.geom(i).name]
+    # "outline" foot collision: the two outer sole capsules of each foot
+    assert sorted(feet) == ["left_foot2_collision", "left_foot6_collision", "right_foot2_collision",
+                            "right_foot6_collision"]
     for i in robot:
         assert (m.geom_contype[i] & m.geom_conaffinity[i]) == 0
         assert (m.geom_contype[i] & m.geom_conaffinity[m.geom("floor").id]) != 0

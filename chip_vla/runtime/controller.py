@@ -128,7 +128,7 @@ class ControllerDiagnostics:
 
 def clamp_compliance(c: np.ndarray) -> tuple[np.ndarray, bool]:
     c = np.asarray(c, float)
-    out = np.clip(c, COMPLIANCE_MIN, COMPLIANCE_MAX)
+    out = np.minimum(np.maximum(c, COMPLIANCE_MIN), COMPLIANCE_MAX)
     return out, bool(np.any(out != c))
 
 
@@ -161,6 +161,12 @@ class ModelBasedController:
         self._dq_ref_prev = np.zeros(29)
         self._ddq_ref = np.zeros(29)
         self._last_valid: ControlInput | None = None
+        r = self.cfg.reach
+        self._reach_lo, self._reach_hi = np.array(r.lo), np.array(r.hi)
+        self._head_lo, self._head_hi = np.array(r.head_lo), np.array(r.head_hi)
+        self._eye3, self._eye6, self._eye7 = np.eye(3), np.eye(6), np.eye(7)
+        self._leg_kp = np.tile(self.cfg.leg_kp, 2)
+        self._leg_kd = np.tile(self.cfg.leg_kd, 2)
         self._damper_target = np.zeros((2, 3))
         self._prev_cmd_wrist = np.zeros((2, 3))
 
@@ -201,11 +207,11 @@ class ModelBasedController:
         r = self.cfg.reach
         out = t.copy()
         clipped = np.zeros(3, bool)
-        hp = np.clip(out.pos[0], r.head_lo, r.head_hi)
+        hp = np.minimum(np.maximum(out.pos[0], self._head_lo), self._head_hi)
         clipped[0] = bool(np.any(hp != out.pos[0]))
         out.pos[0] = hp
         for k in range(2):
-            p = np.clip(out.pos[1 + k], r.lo, r.hi)
+            p = np.minimum(np.maximum(out.pos[1 + k], self._reach_lo), self._reach_hi)
             if self.shoulder_r is not None:
                 v = p - self.shoulder_r[k]
                 n = float(np.linalg.norm(v))
@@ -301,9 +307,9 @@ class ModelBasedController:
                 n = R_w @ np.asarray(imp.axis, float)
                 n /= np.linalg.norm(n)
                 P = np.outer(n, n)
-                K = k_c * P + imp.k_max * (np.eye(3) - P)
+                K = k_c * P + imp.k_max * (self._eye3 - P)
             else:
-                K = k_c * np.eye(3)
+                K = k_c * self._eye3
             jp, jr = st.jac_site(sid)
             Jp = jp[:, dof[cols]]
             Jr = jr[:, dof[cols]]
@@ -314,16 +320,15 @@ class ModelBasedController:
             M_rot = imp.k_rot * rot_error_w(R_d, R_w)
             tau_task = Jp.T @ F + Jr.T @ M_rot
             # null-space posture (statically consistent projector)
-            # exact orthogonal projector onto the null space of J (a regularised one leaks torque into
-            # the task near singular directions and breaks the law)
-            _, sv, Vt = np.linalg.svd(np.vstack([Jp, Jr]))
-            Vr = Vt[: int(np.sum(sv > 1e-6))]
-            N = np.eye(7) - Vr.T @ Vr
+            # (near-)exact projector onto the null space of J: a visibly regularised one (1e-4) leaked
+            # ~1 N into the task near singular directions and broke the law by 20 %
+            J = np.vstack([Jp, Jr])
+            N = self._eye7 - J.T @ np.linalg.solve(J @ J.T + 1e-10 * self._eye6, J)
             tau_null = N @ (imp.null_stiffness * (q_ref[cols] - q[cols]))
             tau[cols] = tau_task + tau_null + bias[cols] + ff_inertia[cols]
             # linearised stiffness and the damping law as motor gains
             Kq = Jp.T @ K @ Jp + imp.k_rot * (Jr.T @ Jr) + imp.null_stiffness * N
-            kp[cols] = np.clip(np.diag(Kq), 0.0, None)
+            kp[cols] = np.maximum(np.diag(Kq), 0.0)
             d_lin = 2.0 * imp.zeta * np.sqrt(np.diag(K) * imp.eff_mass)  # per world axis
             Dq = Jp.T @ (d_lin[:, None] * Jp) + imp.rot_damping * (Jr.T @ Jr) + imp.min_joint_damping * N
             kd[cols] = np.diag(Dq)
@@ -343,8 +348,8 @@ class ModelBasedController:
 
         # ---- legs: PD to the planner IK + gravity/contact feed-forward
         q_des[LEGS] = q_ref[LEGS]
-        kp[LEGS] = np.tile(cfg.leg_kp, 2)
-        kd[LEGS] = np.tile(cfg.leg_kd, 2)
+        kp[LEGS] = self._leg_kp
+        kd[LEGS] = self._leg_kd
         tau[LEGS] = self._leg_feedforward(plan)[LEGS]
 
         saturated = np.abs(tau) > self.effort
@@ -366,7 +371,7 @@ class ModelBasedController:
         else:
             a, b = feet[0][:2], feet[1][:2]
             ab = b - a
-            s = float(np.clip(np.dot(com[:2] - a, ab) / max(np.dot(ab, ab), 1e-6), 0.0, 1.0))
+            s = min(max(float(np.dot(com[:2] - a, ab)) / max(float(np.dot(ab, ab)), 1e-6), 0.0), 1.0)
             share = np.array([1.0 - s, s])
         tau = st.bias()[dof].copy()
         for k, n in enumerate(("left_foot", "right_foot")):

@@ -208,10 +208,15 @@ class G1ModelConfig:
     foot_friction: float = 1.0
     offscreen_samples: int = 0  # MSAA samples of the offscreen buffer (0 is ~2x faster)
     keyframe: str = "knees_bent"
+    # Foot collision: mjlab models each sole with 7 capsules (28 contacts standing: ~70 % of the
+    # physics cost). "outline" keeps the two outer capsules per foot (same sole outline, 8 contacts).
+    foot_collision: str = "outline"
 
     def __post_init__(self) -> None:
         if not 0.0005 <= self.timestep <= 0.005:
             raise G1ModelError(f"G1ModelConfig.timestep must be in [0.0005, 0.005] s, got {self.timestep}")
+        if self.foot_collision not in ("full", "outline"):
+            raise G1ModelError(f"G1ModelConfig.foot_collision must be 'full' or 'outline', got {self.foot_collision!r}")
         if self.visual_max_faces is not None and self.visual_max_faces < 100:
             raise G1ModelError(f"G1ModelConfig.visual_max_faces must be >= 100 or None, got {self.visual_max_faces}")
 
@@ -308,6 +313,9 @@ def build_spec(config: G1ModelConfig | None = None, scene: Scene | None = None) 
         if geom.name.endswith("_collision"):
             geom.contype, geom.conaffinity = ROBOT_CONTYPE, ROBOT_CONAFFINITY
             if "foot" in geom.name:
+                if cfg.foot_collision == "outline" and not geom.name.endswith(("foot2_collision", "foot6_collision")):
+                    geom.contype = geom.conaffinity = 0
+                    continue
                 geom.condim = 3
                 geom.friction = [cfg.foot_friction, 0.005, 0.0001]
             elif "hand" in geom.name or "wrist" in geom.name:

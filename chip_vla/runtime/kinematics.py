@@ -33,7 +33,8 @@ WRISTS = ("left_wrist", "right_wrist")
 
 def quat_of(mat9: np.ndarray) -> np.ndarray:
     q = np.empty(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(mat9, dtype=np.float64).reshape(9))
+    m = mat9 if (mat9.ndim == 1 and mat9.flags.c_contiguous) else np.ascontiguousarray(mat9, dtype=np.float64).reshape(9)
+    mujoco.mju_mat2Quat(q, m)
     return q
 
 
@@ -42,7 +43,7 @@ def rot_error_w(R_des: np.ndarray, R_cur: np.ndarray) -> np.ndarray:
     qd, qc = quat_of(R_des), quat_of(R_cur)
     e_local = np.empty(3)
     mujoco.mju_subQuat(e_local, qd, qc)  # qc * quat(e_local) = qd, e_local in the current frame
-    return R_cur.reshape(3, 3) @ e_local
+    return R_cur.reshape(3, 3) @ e_local  # works for a (9,) row of site_xmat or a (3, 3) matrix
 
 
 @dataclass(frozen=True)
@@ -57,7 +58,7 @@ class JointLimits:
         return cls(r[:, 0] + margin, r[:, 1] - margin)
 
     def clip(self, q: np.ndarray) -> np.ndarray:
-        return np.clip(q, self.lower, self.upper)
+        return np.minimum(np.maximum(q, self.lower), self.upper)
 
 
 class RobotState:
@@ -161,6 +162,14 @@ class ReferenceIK:
         self.foot = [mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_SITE, n) for n in FOOT_SITES]
         self._jp = np.zeros((3, self.m.nv))
         self._jr = np.zeros((3, self.m.nv))
+        self._eye6 = np.eye(6)
+        jd = g1.joint_dof
+        if not np.array_equal(jd, np.arange(jd[0], jd[0] + 29)):
+            raise ValueError("ReferenceIK expects the 29 joint dofs to be contiguous in the model")
+        sl = lambda idx: slice(int(jd[idx[0]]), int(jd[idx[-1]]) + 1)  # noqa: E731
+        self._dof_waist = sl(WAIST)
+        self._dof_arms = (sl(LEFT_ARM), sl(RIGHT_ARM))
+        self._dof_legs = (sl(LEFT_LEG), sl(RIGHT_LEG))
         self._forward()
 
     def reset(self, q: np.ndarray | None = None) -> None:
@@ -175,37 +184,58 @@ class ReferenceIK:
     def pose_r(self, sid: int) -> tuple[np.ndarray, np.ndarray]:
         return self.d.site_xpos[sid].copy(), self.d.site_xmat[sid].reshape(3, 3).copy()
 
-    def _task(self, sid: int, p_des, R_des, cols: np.ndarray, rot_w: float, pos_w: float = 1.0):
+    def _task(self, sid: int, p_des, R_des, dofs: slice, rot_w: float, pos_w: float = 1.0):
         mujoco.mj_jacSite(self.m, self.d, self._jp, self._jr, sid)
-        dofs = self.g1.joint_dof[cols]
-        J = np.vstack([pos_w * self._jp[:, dofs], rot_w * self._jr[:, dofs]])
-        p, R = self.d.site_xpos[sid], self.d.site_xmat[sid].reshape(3, 3)
-        e = np.concatenate([pos_w * (p_des - p), rot_w * rot_error_w(R_des, R)])
+        n = dofs.stop - dofs.start
+        J = np.empty((6, n))
+        J[0:3] = self._jp[:, dofs]
+        J[3:6] = self._jr[:, dofs]
+        if pos_w != 1.0:
+            J[0:3] *= pos_w
+        if rot_w != 1.0:
+            J[3:6] *= rot_w
+        e = np.empty(6)
+        e[0:3] = pos_w * (p_des - self.d.site_xpos[sid])
+        e[3:6] = rot_w * rot_error_w(R_des, self.d.site_xmat[sid])
         return J, e
 
-    def _dls(self, J: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        lam2 = self.cfg.damping**2
-        A = J @ J.T + lam2 * np.eye(J.shape[0])
-        dq = J.T @ np.linalg.solve(A, e)
-        return dq, A
-
     def solve(self, t: IKTargets) -> np.ndarray:
-        """Run the configured iterations; returns q_ref (29)."""
+        """Damped-least-squares steps toward the targets; returns q_ref (29).
+
+        Every chain takes one Newton step per call; a chain whose task error is still above
+        ``1 mm`` takes up to ``iterations`` steps (e.g. a swing foot), so cost follows need.
+        """
         c = self.cfg
-        for _ in range(c.iterations):
+        lam2 = c.damping**2
+        eye6 = self._eye6
+        active = [True] * 5
+        for it in range(c.iterations):
             dq = np.zeros(29)
-            J, e = self._task(self.site["head"], t.head_pos, t.head_rot, WAIST, 1.0, c.head_pos_weight)
-            dq[WAIST] = self._dls(J, e)[0]
-            for k, (name, cols) in enumerate(zip(WRISTS, ARMS, strict=True)):
-                J, e = self._task(self.site[name], t.wrist_pos[k], t.wrist_rot[k], cols, c.wrist_rot_weight)
-                step, A = self._dls(J, e)
-                # null-space posture (elbow swivel) toward the nominal arm posture
-                Jp = J.T @ np.linalg.solve(A, J)
+            err = [0.0] * 5
+            if active[0]:
+                J, e = self._task(self.site["head"], t.head_pos, t.head_rot, self._dof_waist, 1.0, c.head_pos_weight)
+                dq[WAIST] = J.T @ np.linalg.solve(J @ J.T + lam2 * eye6, e)
+                err[0] = float(e @ e)
+            for k, name in enumerate(WRISTS):
+                if not active[1 + k]:
+                    continue
+                cols = ARMS[k]
+                J, e = self._task(self.site[name], t.wrist_pos[k], t.wrist_rot[k], self._dof_arms[k],
+                                  c.wrist_rot_weight)
+                sol = np.linalg.solve(J @ J.T + lam2 * eye6, np.column_stack([e, J]))
                 post = c.posture_gain * (self.q_nominal[cols] - self.q[cols])
-                dq[cols] = step + post - Jp @ post
-            for k, cols in enumerate((LEFT_LEG, RIGHT_LEG)):
-                J, e = self._task(self.foot[k], t.foot_pos[k], t.foot_rot[k], cols, 1.0)
-                dq[cols] = self._dls(J, e)[0]
-            self.q = self.limits.clip(self.q + np.clip(dq, -c.max_step, c.max_step))
+                # step + null-space posture (elbow swivel) toward the nominal arm posture
+                dq[cols] = J.T @ sol[:, 0] + post - J.T @ (sol[:, 1:] @ post)
+                err[1 + k] = float(e @ e)
+            for k in range(2):
+                if not active[3 + k]:
+                    continue
+                J, e = self._task(self.foot[k], t.foot_pos[k], t.foot_rot[k], self._dof_legs[k], 1.0)
+                dq[LEGS[6 * k: 6 * k + 6]] = J.T @ np.linalg.solve(J @ J.T + lam2 * eye6, e)
+                err[3 + k] = float(e @ e)
+            self.q = self.limits.clip(self.q + np.minimum(np.maximum(dq, -c.max_step), c.max_step))
             self._forward()
+            active = [a and er > 1e-6 for a, er in zip(active, err, strict=True)]  # |e| > 1 mm
+            if not any(active):
+                break
         return self.q.copy()

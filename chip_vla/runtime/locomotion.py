@@ -21,6 +21,15 @@ def yaw_of(R: np.ndarray) -> float:
     return float(np.arctan2(R[1, 0], R[0, 0]))
 
 
+def clampf(x: float, lo: float, hi: float) -> float:
+    """Scalar clamp (np.clip costs ~10 us per call)."""
+    return lo if x < lo else hi if x > hi else x
+
+
+def clampv(x: np.ndarray, lo, hi) -> np.ndarray:
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 def wrap(a: float) -> float:
     return float((a + np.pi) % (2 * np.pi) - np.pi)
 
@@ -87,11 +96,11 @@ class LowerBodyPlanner:
     def update(self, cmd: BaseCommand, com_w: np.ndarray, com_vel_w: np.ndarray, root_pos_w: np.ndarray,
                dt: float) -> PlannerOutput:
         c = self.cfg
-        vx = float(np.clip(cmd.vx, -c.max_speed, c.max_speed))
-        vy = float(np.clip(cmd.vy, -c.max_speed, c.max_speed))
-        wz = float(np.clip(cmd.yaw_rate, -c.max_yaw_rate, c.max_yaw_rate))
-        h_cmd = float(np.clip(cmd.height, c.min_height, c.max_height))
-        self.height += float(np.clip(h_cmd - self.height, -c.height_rate * dt, c.height_rate * dt))
+        vx = clampf(float(cmd.vx), -c.max_speed, c.max_speed)
+        vy = clampf(float(cmd.vy), -c.max_speed, c.max_speed)
+        wz = clampf(float(cmd.yaw_rate), -c.max_yaw_rate, c.max_yaw_rate)
+        h_cmd = clampf(float(cmd.height), c.min_height, c.max_height)
+        self.height += clampf(h_cmd - self.height, -c.height_rate * dt, c.height_rate * dt)
         moving = abs(vx) > c.move_threshold or abs(vy) > c.move_threshold or abs(wz) > 2.5 * c.move_threshold
 
         # the root path integrates the commands
@@ -138,12 +147,12 @@ class LowerBodyPlanner:
         omega0 = np.sqrt(9.81 / max(self.height, 0.3))
         capture = com_w[:2] + com_vel_w[:2] / omega0  # instantaneous capture point
         err = target_com - capture
-        self.com_int = np.clip(self.com_int + c.com_ki * err * dt, -c.com_offset_limit, c.com_offset_limit)
+        self.com_int = clampv(self.com_int + c.com_ki * err * dt, -c.com_offset_limit, c.com_offset_limit)
         com_minus_root = com_w[:2] - root_pos_w[:2]
-        root_xy = target_com - com_minus_root + np.clip(c.com_kp * err, -0.05, 0.05) + self.com_int
+        root_xy = target_com - com_minus_root + clampv(c.com_kp * err, -0.05, 0.05) + self.com_int
         root_w = np.array([root_xy[0], root_xy[1], self.height])
 
-        pitch = float(np.clip(c.squat_pitch_gain * (c.stand_height - self.height), 0.0, 0.6))
+        pitch = clampf(c.squat_pitch_gain * (c.stand_height - self.height), 0.0, 0.6)
         cp, sp = np.cos(pitch), np.sin(pitch)
         R_root_w = yaw_matrix(yaw) @ np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
         foot_pos_r = np.stack([R_root_w.T @ (self.feet_w[k] - root_w) for k in range(2)])

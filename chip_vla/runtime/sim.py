@@ -121,8 +121,26 @@ class G1Sim:
         m.actuator_biasprm[:, 2] = -cmd.kd
         self._ctrl0 = cmd.kp * cmd.q + cmd.kd * cmd.dq + cmd.tau
         self.d.ctrl[:] = self._ctrl0
-        self._coupling = [(idx, C, E, cmd.q[idx].copy(), cmd.dq[idx].copy(), self.g1.joint_qpos[idx],
-                           self.g1.joint_dof[idx]) for idx, C, E in (cmd.coupling or [])]
+        self._coupling = self._merge_coupling(cmd)
+
+    def _merge_coupling(self, cmd: MotorCommand) -> list:
+        """All coupling blocks as one dense block over the span of their joints (one matvec per step)."""
+        if not cmd.coupling:
+            return []
+        lo = min(int(idx.min()) for idx, _, _ in cmd.coupling)
+        hi = max(int(idx.max()) for idx, _, _ in cmd.coupling) + 1
+        C = np.zeros((hi - lo, hi - lo))
+        E = np.zeros((hi - lo, hi - lo))
+        for idx, Ci, Ei in cmd.coupling:
+            ii = np.asarray(idx) - lo
+            C[np.ix_(ii, ii)] = Ci
+            E[np.ix_(ii, ii)] = Ei
+        qa, da = self.g1.joint_qpos, self.g1.joint_dof
+        qs = slice(int(qa[lo]), int(qa[hi - 1]) + 1)
+        ds = slice(int(da[lo]), int(da[hi - 1]) + 1)
+        if qs.stop - qs.start != hi - lo or ds.stop - ds.start != hi - lo:
+            raise SimulationError("coupled joints must have contiguous qpos/dof addresses")
+        return [(slice(lo, hi), C, E, cmd.q[lo:hi].copy(), cmd.dq[lo:hi].copy(), qs, ds)]
 
     def set_assist_target(self, root_pos_w: np.ndarray, root_yaw: float, active: bool) -> None:
         """Where the base assist pulls the pelvis (the planner's root path); ``active`` for mode 'walk'.
