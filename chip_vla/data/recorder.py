@@ -8,12 +8,14 @@ module therefore runs **one LeRobot write session per episode**: ``resume()`` �
 ``save_episode()`` → ``finalize()``. Each session writes its own data, video and episode-meta
 files (LeRobot starts new files on resume), and the episode is committed by atomically
 replacing ``meta/chip_vla.json`` (:mod:`chip_vla.data.meta`), which records the episode's
-files and a copy of LeRobot's metadata. On ``resume=True``, :func:`repair` deletes whatever an
-interrupted session left (uncommitted files, staging images, temp videos) and restores the
-committed metadata, so a kill loses at most the episode in progress.
+files and a copy of LeRobot's metadata (:mod:`chip_vla.data.commit`). On ``resume=True``,
+:func:`~chip_vla.data.commit.repair` deletes whatever an interrupted session left (uncommitted
+files, staging images, temp videos) and restores the committed metadata, so a kill loses at
+most the episode in progress.
 
-Cost of that choice (measured, docs/data.md): ~0.2–0.3 s per episode for re-opening the
-metadata, and one parquet + one mp4 per camera per episode (like LeRobot v2.1).
+Cost of that choice (measured, docs/data.md): ~0.3 s per episode to re-open the metadata
+(LeRobot re-reads ``meta/episodes``; the recorder merges those files after each commit so this
+stays constant), and one parquet + one mp4 per camera per episode (like LeRobot v2.1).
 
 A source is a callable ``source(spec) -> generator`` that yields :class:`Frame` s (or dicts with
 the same field names) and *returns* an :class:`EpisodeResult` (or a bool success)::
@@ -37,7 +39,7 @@ import os
 import shutil
 import time
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -46,95 +48,26 @@ import numpy as np
 from chip_vla import constants as C
 from chip_vla import layout
 from chip_vla.data import features as F
+from chip_vla.data.commit import (
+    consolidate_episode_meta,
+    metadata_snapshot,
+    payload_files,
+    remove_staging,
+    repair,
+)
 from chip_vla.data.errors import (
     DataError,
     EmptyEpisodeError,
-    FormatError,
     OutputExistsError,
     ShapeError,
     VideoError,
 )
 from chip_vla.data.lerobot_v3 import quiet_datasets, scratch_datasets_cache
 from chip_vla.data.meta import ChipMeta, EpisodeRecord, load_chip_meta, save_chip_meta
+from chip_vla.data.source import EpisodeResult, EpisodeSource, EpisodeSpec, Frame, as_frame
 from chip_vla.data.validate import check_action_ranges, check_finite
 
 log = logging.getLogger(__name__)
-
-_PAYLOAD_DIRS = ("data", "videos", "meta/episodes")
-
-
-# ----------------------------------------------------------------------------- source protocol
-@dataclass(frozen=True)
-class Frame:
-    """One 20 Hz step as the recorder stores it.
-
-    left, right: (H, W, 3) uint8 RGB images of the head cameras.
-    state: (58,) observation.state (layout.STATE_NAMES). action: (35,) (layout.ACTION_NAMES).
-    contact_force: (2,) normal contact force per hand [N]; None = zeros.
-    assists: (2,) base_assist, grasp_assist on (1) / off (0); None = zeros.
-    """
-
-    left: np.ndarray
-    right: np.ndarray
-    state: np.ndarray
-    action: np.ndarray
-    contact_force: np.ndarray | None = None
-    assists: np.ndarray | None = None
-
-
-_FRAME_KEYS = {
-    "left": "left", C.OBS_IMAGE_LEFT: "left", "right": "right", C.OBS_IMAGE_RIGHT: "right",
-    "state": "state", C.OBS_STATE: "state", "action": "action", C.ACTION: "action",
-    "contact_force": "contact_force", C.CONTACT_FORCE: "contact_force",
-    "assists": "assists", C.ASSISTS: "assists",
-}
-
-
-def as_frame(obj: Frame | Mapping[str, Any]) -> Frame:
-    """A :class:`Frame` from a Frame or a dict keyed by its field names (or the LeRobot feature keys)."""
-    if isinstance(obj, Frame):
-        return obj
-    if not isinstance(obj, Mapping):
-        raise TypeError(f"an episode source must yield Frame or dict, got {type(obj).__name__}")
-    kw: dict[str, Any] = {}
-    for k, v in obj.items():
-        if k not in _FRAME_KEYS:
-            raise TypeError(f"unknown frame key {k!r}; keys are: {', '.join(sorted(set(_FRAME_KEYS)))}")
-        kw[_FRAME_KEYS[k]] = v
-    missing = {"left", "right", "state", "action"} - set(kw)
-    if missing:
-        raise TypeError(f"frame is missing {sorted(missing)}")
-    return Frame(**kw)
-
-
-@dataclass(frozen=True)
-class EpisodeSpec:
-    """What the recorder asks a source for.
-
-    index: the episode index the episode gets if it is kept.
-    attempt: running attempt number (kept or not, across resumes); seed = config.seed + attempt
-        (None for episodes that have no seed, e.g. ingested ones).
-    """
-
-    index: int
-    attempt: int
-    seed: int | None
-
-
-@dataclass(frozen=True)
-class EpisodeResult:
-    """What a source returns at the end of an episode.
-
-    instruction: overrides RecorderConfig.instruction for this episode.
-    info: JSON-serialisable extras stored per episode in meta/chip_vla.json (failure_mode, time_s, ...).
-    """
-
-    success: bool
-    instruction: str | None = None
-    info: dict[str, Any] = field(default_factory=dict)
-
-
-EpisodeSource = Callable[[EpisodeSpec], Iterator[Frame | Mapping[str, Any]]]
 
 
 # ----------------------------------------------------------------------------- config
@@ -192,118 +125,6 @@ class RecordSummary:
 
 
 # ----------------------------------------------------------------------------- helpers
-def _payload_files(root: Path) -> set[str]:
-    out: set[str] = set()
-    for sub in _PAYLOAD_DIRS:
-        d = root / sub
-        if d.exists():
-            out |= {p.relative_to(root).as_posix() for p in d.rglob("*") if p.is_file()}
-    return out
-
-
-def _metadata_snapshot(root: Path) -> dict[str, Any]:
-    import pandas as pd
-
-    info = json.loads((root / "meta/info.json").read_text(encoding="utf-8"))
-    stats_path = root / "meta/stats.json"
-    stats = json.loads(stats_path.read_text(encoding="utf-8")) if stats_path.exists() else None
-    tasks_path = root / "meta/tasks.parquet"
-    tasks: list[str] = []
-    if tasks_path.exists():
-        df = pd.read_parquet(tasks_path)
-        tasks = [str(t) for t in df.sort_values("task_index").index]
-    return {"info": info, "stats": stats, "tasks": tasks}
-
-
-def _remove_staging(root: Path) -> list[str]:
-    """LeRobot's staging leftovers: PNG frames under images/, temp video dirs (mkdtemp in root)."""
-    removed = []
-    for p in [root / "images", *root.glob("tmp*")]:
-        if p.is_dir():
-            shutil.rmtree(p, ignore_errors=True)
-            removed.append(p.relative_to(root).as_posix() + "/")
-    return removed
-
-
-def _episode_meta_files(root: Path) -> list[Path]:
-    def key(p: Path) -> tuple[int, int]:
-        return int(p.parent.name.split("-")[-1]), int(p.stem.split("-")[-1])
-
-    return sorted((root / "meta/episodes").glob("chunk-*/file-*.parquet"), key=key)
-
-
-def _consolidate_episode_meta(root: Path) -> tuple[str, list[Path]]:
-    """Merge all ``meta/episodes`` files into the newest one (atomic replace); returns it and the old ones.
-
-    LeRobot starts a new episode-metadata file on every resume, and re-reading N small files
-    costs ~20 ms each; one file keeps re-opening the dataset O(1) in the number of files. The
-    caller deletes the old files only after the commit, so a crash leaves either the old or
-    the new layout, and :func:`repair` removes the other.
-    """
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    files = _episode_meta_files(root)
-    target = files[-1]
-    if len(files) > 1:
-        tables = [pq.read_table(f) for f in files]
-        names = tables[-1].schema.names
-        table = pa.concat_tables([t.select(names) for t in tables])
-        chunk, file = int(target.parent.name.split("-")[-1]), int(target.stem.split("-")[-1])
-        for col, val in (("meta/episodes/chunk_index", chunk), ("meta/episodes/file_index", file)):
-            i = table.schema.get_field_index(col)
-            table = table.set_column(i, col, pa.array([val] * len(table), type=table.schema.field(col).type))
-        tmp = target.with_name(f".{target.name}.tmp")
-        pq.write_table(table, tmp, compression="snappy")
-        os.replace(tmp, target)
-    return target.relative_to(root).as_posix(), files[:-1]
-
-
-def repair(root: Path | str) -> list[str]:
-    """Bring a recording back to its last committed episode; returns the removed paths.
-
-    Removes data/video/episode-meta files no committed episode owns, LeRobot's staging
-    folders, and restores ``meta/info.json``, ``meta/stats.json`` and ``meta/tasks.parquet``
-    from the commit record in ``meta/chip_vla.json``.
-    """
-    import pandas as pd
-
-    root = Path(root)
-    meta = load_chip_meta(root)
-    if meta is None or meta.commit is None:
-        raise FormatError(root / "meta/chip_vla.json", "commit", "missing",
-                          "a dataset written by chip_vla's recorder (it keeps a commit record to resume from)")
-    owned = {f for e in meta.episodes for f in e.files} | set(meta.commit.get("episode_meta_files", []))
-    removed = _remove_staging(root)
-    for rel in sorted(_payload_files(root) - owned):
-        (root / rel).unlink()
-        removed.append(rel)
-    for sub in _PAYLOAD_DIRS:  # drop folders emptied above (deepest first)
-        d = root / sub
-        if d.exists():
-            for p in sorted((q for q in d.rglob("*") if q.is_dir()), key=lambda q: -len(q.parts)):
-                with contextlib.suppress(OSError):
-                    p.rmdir()
-    snap = {k: meta.commit.get(k) for k in ("info", "stats", "tasks")}
-    if _metadata_snapshot(root) != snap:
-        removed.append("meta/info.json, meta/stats.json, meta/tasks.parquet (restored)")
-        (root / "meta/info.json").write_text(json.dumps(snap["info"], indent=4), encoding="utf-8")
-        stats_path = root / "meta/stats.json"
-        if snap["stats"] is None:
-            stats_path.unlink(missing_ok=True)
-        else:
-            stats_path.write_text(json.dumps(snap["stats"], indent=4), encoding="utf-8")
-        tasks_path = root / "meta/tasks.parquet"
-        if snap["tasks"]:
-            pd.DataFrame({"task_index": range(len(snap["tasks"]))},
-                         index=pd.Index(snap["tasks"], name="task")).to_parquet(tasks_path)
-        else:
-            tasks_path.unlink(missing_ok=True)
-    if removed:
-        log.warning("repaired %s: removed %d uncommitted item(s): %s", root, len(removed), removed)
-    return removed
-
-
 MIN_SVTAV1_SIZE = 32  # libsvtav1 kills the process with SIGFPE below this (measured: 16, 24 px crash)
 
 
@@ -383,7 +204,7 @@ class DatasetRecorder:
             ds = LeRobotDataset.create(F.REPO_ID, self.config.fps, F.chip_features(height, width), root=tmp,
                                        robot_type=self.config.robot_type, use_videos=True)
             ds.finalize()
-            self.meta.commit = {**_metadata_snapshot(tmp), "episode_meta_files": []}
+            self.meta.commit = {**metadata_snapshot(tmp), "episode_meta_files": []}
             save_chip_meta(tmp, self.meta)
             os.rename(tmp, self.root)
         except BaseException:
@@ -416,7 +237,7 @@ class DatasetRecorder:
         return self._spec
 
     def _start_session(self) -> None:
-        self._files_before = _payload_files(self.root)
+        self._files_before = payload_files(self.root)
         self._ds = self._open_session()
 
     def _where(self) -> str:
@@ -486,15 +307,15 @@ class DatasetRecorder:
                 self._ds.save_episode()
                 self._ds.finalize()
             self._verify_videos(n)
-            meta_file, old_meta_files = _consolidate_episode_meta(self.root)
-            files = sorted(f for f in _payload_files(self.root) - self._files_before if not f.startswith("meta/"))
+            meta_file, old_meta_files = consolidate_episode_meta(self.root)
+            files = sorted(f for f in payload_files(self.root) - self._files_before if not f.startswith("meta/"))
             rec = EpisodeRecord(index=spec.index, length=n, success=bool(res.success), instruction=instruction,
                                 task_id=self.config.task_id, seed=spec.seed, attempt=spec.attempt,
                                 assists={a: bool(on) for a, on in zip(F.ASSIST_NAMES, self._assists_any, strict=True)},
                                 info=dict(res.info), files=files)
             self.meta.episodes.append(rec)
             self.meta.next_attempt = max(self.meta.next_attempt, spec.attempt + 1)
-            self.meta.commit = {**_metadata_snapshot(self.root), "episode_meta_files": [meta_file]}
+            self.meta.commit = {**metadata_snapshot(self.root), "episode_meta_files": [meta_file]}
             save_chip_meta(self.root, self.meta)  # <- commit point
             for old in old_meta_files:
                 old.unlink(missing_ok=True)
@@ -505,7 +326,7 @@ class DatasetRecorder:
                 self.meta.episodes.pop()
             repair(self.root)
             raise
-        _remove_staging(self.root)
+        remove_staging(self.root)
         self._ds = None
         self._spec = None
         return rec
