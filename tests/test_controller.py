@@ -148,7 +148,7 @@ def test_unidirectional_compliance_along_hand_axis(g1):
     cfg = ControllerConfig(impedance=dataclasses.replace(ImpedanceConfig(), unidirectional=True))
     loop = SimControlLoop(g1, ModelBasedController(g1, cfg), assist=BaseAssistConfig(mode="hold"))
     loop.reset()
-    hold = ex.move_to(loop, ex.PUSH_POSE)
+    hold = ex.move_to(loop, np.array([[0.30, 0.17, 0.05], [0.30, -0.17, 0.05]]))  # hand axis pointing free
     ex.run_for(loop, hold, 0.5)
     R = loop.sim.d.site_xmat[g1.site("right_wrist")].reshape(3, 3)
     n = R @ np.array(cfg.impedance.axis)

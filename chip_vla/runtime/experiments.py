@@ -25,7 +25,7 @@ from chip_vla.runtime.types import BaseCommand, ControlInput, ThreePoint
 
 HANDS = ("left", "right")
 # test pose with free space on every side of both wrists (root frame) [m]
-PUSH_POSE = np.array([[0.30, 0.17, 0.05], [0.30, -0.17, 0.05]])
+PUSH_POSE = np.array([[0.25, 0.17, 0.12], [0.25, -0.17, 0.12]])
 
 
 def make_loop(g1: G1Model | None = None, assist: str = "off") -> SimControlLoop:
@@ -89,14 +89,22 @@ class PushResult:
     predicted: list[float]  # c * f [m]
     along: float  # displacement along the force direction [m]
     rel_err: float | None  # |along - c|f|| / (c|f|) (None for c = 0)
-    excluded: str | None  # reason the direction does not test the law (joint limit, contact)
+    excluded: str | None  # the law failed here AND a measured physical reason explains it (see `note`)
     head_pos_err: float  # [m]
     head_rot_err: float  # [rad]
     saturated_steps: int
     assists: dict = field(default_factory=dict)
+    note: str | None = None  # measured condition at the end of the push (joint limit, singularity, wobble)
 
 
-def _limit_reason(loop: SimControlLoop, hand: int, margin: float = 0.05) -> str | None:
+REL_TOL = 0.15  # Hooke's law tolerance
+STIFF_TOL_M = 0.01  # stiff-mode displacement tolerance
+
+
+def _limit_reason(loop: SimControlLoop, hand: int, margin: float = 0.05, min_sv: float = 0.05) -> str | None:
+    """Why the arm cannot show the law at its current configuration (joint limit, singularity)."""
+    import mujoco
+
     lim = JointLimits.of(loop.g1, margin=0.0)
     q = loop.sim.proprio().q
     cols = ARMS[hand]
@@ -105,6 +113,13 @@ def _limit_reason(loop: SimControlLoop, hand: int, margin: float = 0.05) -> str 
         from chip_vla.layout import JOINT_NAMES
 
         return "joint limit: " + ", ".join(f"{JOINT_NAMES[i]}={v:.2f}" for i, v in near)
+    m, d = loop.g1.model, loop.sim.d
+    jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    mujoco.mj_jacSite(m, d, jp, jr, loop.g1.site(("left_wrist", "right_wrist")[hand]))
+    dof = loop.g1.joint_dof[cols]
+    sv = np.linalg.svd(np.vstack([jp[:, dof], jr[:, dof]]), compute_uv=False)
+    if sv[-1] < min_sv:
+        return f"arm near a kinematic singularity (smallest Jacobian singular value {sv[-1]:.3f} < {min_sv})"
     return None
 
 
@@ -122,6 +137,9 @@ def push_trial(loop: SimControlLoop, hold: ControlInput, hand: int, compliance: 
     tr = run_for(loop, cmd, push_s, record=True)
     x1 = tr[-navg:].mean(0)
     reason = _limit_reason(loop, hand)
+    wobble = float(np.linalg.norm(tr[-navg:, 1 + hand].std(0)))
+    if reason is None and wobble > 0.005:
+        reason = f"no steady state (position std {wobble * 100:.1f} cm over the last {avg_s:.1f} s)"
     _, rot = loop.sim.three_point_r()
     head_rot = float(rotation_angle(rot[0], hold.targets.rot[0]))
     head_pos = float(np.linalg.norm(tr[-navg:, 0].mean(0) - hold.targets.pos[0]))
@@ -134,8 +152,10 @@ def push_trial(loop: SimControlLoop, hold: ControlInput, hand: int, compliance: 
     along = float(disp @ f_r / fn) if fn > 0 else 0.0
     pred = compliance * f_r
     rel = abs(along - compliance * fn) / (compliance * fn) if compliance > 0 and fn > 0 else None
-    return PushResult(HANDS[hand], compliance, f_r.tolist(), disp.tolist(), pred.tolist(), along, rel, reason,
-                      head_pos, head_rot, loop.stats.saturated_steps - sat0, dict(loop.sim.assists))
+    failed = (rel > REL_TOL) if rel is not None else (float(np.linalg.norm(disp)) > STIFF_TOL_M)
+    return PushResult(HANDS[hand], compliance, f_r.tolist(), disp.tolist(), pred.tolist(), along, rel,
+                      reason if failed else None, head_pos, head_rot, loop.stats.saturated_steps - sat0,
+                      dict(loop.sim.assists), reason)
 
 
 def hooke_sweep(compliances=(0.0, 0.01, 0.02, 0.05), forces=(2.0, 5.0, 10.0, 20.0), axes=(0, 1, 2),
