@@ -13,9 +13,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from chip_vla.data.errors import DuplicateEpisodeError, EmptyEpisodeError, FormatError, MissingFileError
+from chip_vla.data.errors import FormatError, MissingFileError
 from chip_vla.data.modality import Modality, parse_modality
-from chip_vla.data.reader import DatasetReader, EpisodeMeta, VideoRef
+from chip_vla.data.reader import DatasetReader, EpisodeMeta, VideoRef, check_episode_entry
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
@@ -76,12 +76,7 @@ class V21Reader(DatasetReader):
             except (KeyError, TypeError, ValueError):
                 raise FormatError(eps_path, f"line {n}", f"bad row {row!r}",
                                   '{"episode_index": int, "tasks": [str], "length": int}') from None
-            if idx in seen:
-                raise DuplicateEpisodeError(eps_path, "episode_index", f"episode {idx} appears twice (line {n})",
-                                            "unique episode indices")
-            seen.add(idx)
-            if length <= 0:
-                raise EmptyEpisodeError(eps_path, f"episode {idx}", f"has length {length}", "at least 1 frame")
+            check_episode_entry(seen, idx, length, eps_path, f" (line {n})")
             chunk = idx // chunks
             data = self.root / self.info["data_path"].format(episode_chunk=chunk, episode_index=idx)
             videos = {k: VideoRef(self.root / self.info["video_path"].format(episode_chunk=chunk, video_key=k,

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from chip_vla.data import features as F
-from chip_vla.data.errors import DuplicateEpisodeError, EmptyEpisodeError, FormatError, MissingFileError
-from chip_vla.data.reader import DatasetReader, EpisodeMeta, VideoRef
+from chip_vla.data.errors import FormatError, MissingFileError
+from chip_vla.data.reader import DatasetReader, EpisodeMeta, VideoRef, check_episode_entry
 
 
 @contextlib.contextmanager
@@ -105,12 +105,7 @@ class V3Reader(DatasetReader):
             except KeyError as e:
                 raise FormatError(ep_path, str(e.args[0]), "column missing in the episode metadata",
                                   "LeRobot v3.0's episode columns") from None
-            if idx in seen:
-                raise DuplicateEpisodeError(ep_path, "episode_index", f"episode {idx} appears twice",
-                                            "unique episode indices")
-            seen.add(idx)
-            if length <= 0:
-                raise EmptyEpisodeError(ep_path, f"episode {idx}", "has length 0", "at least 1 frame per episode")
+            check_episode_entry(seen, idx, length, ep_path)
             self.episodes.append(EpisodeMeta(idx, length, tuple(str(t) for t in r["tasks"]), data_path, videos))
 
     def _rows_via_pyarrow(self, ep_files: list[Path], tasks_path: Path) -> list[dict[str, Any]]:

@@ -18,7 +18,14 @@ import numpy as np
 
 from chip_vla import constants as C
 from chip_vla import layout
-from chip_vla.data.errors import FormatError, MissingFeatureError, MissingFileError, ShapeError
+from chip_vla.data.errors import (
+    DuplicateEpisodeError,
+    EmptyEpisodeError,
+    FormatError,
+    MissingFeatureError,
+    MissingFileError,
+    ShapeError,
+)
 from chip_vla.data.validate import check_finite, check_timestamps
 from chip_vla.data.video import decode_episode_frames
 
@@ -56,6 +63,15 @@ def load_info(root: Path) -> dict[str, Any]:
         if key not in info:
             raise FormatError(path, key, "missing", "LeRobot's info.json with codebase_version, fps, features")
     return info
+
+
+def check_episode_entry(seen: set[int], idx: int, length: int, file: Path, where: str = "") -> None:
+    """An episode index must be new and its length positive; adds ``idx`` to ``seen``."""
+    if idx in seen:
+        raise DuplicateEpisodeError(file, "episode_index", f"episode {idx} appears twice{where}", "unique episode indices")
+    seen.add(idx)
+    if length <= 0:
+        raise EmptyEpisodeError(file, f"episode {idx}", f"has length {length}", "at least 1 frame per episode")
 
 
 def column_to_numpy(col: Any, file: Path, field: str) -> np.ndarray:
