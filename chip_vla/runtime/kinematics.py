@@ -85,9 +85,15 @@ class RobotState:
         d.qvel[0:3] = base_linvel
         d.qvel[3:6] = base_angvel_body
         d.qvel[self.dof] = dq
-        mujoco.mj_fwdPosition(self.m, d)
-        mujoco.mj_fwdVelocity(self.m, d)
-        mujoco.mj_subtreeVel(self.m, d)
+        # only what the controller needs (no collision detection / constraints: ~2x cheaper than
+        # mj_fwdPosition + mj_fwdVelocity): kinematics, com frames, mass matrix, velocities, bias
+        m = self.m
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_crb(m, d)
+        mujoco.mj_comVel(m, d)
+        mujoco.mj_rne(m, d, 0, d.qfrc_bias)
+        mujoco.mj_subtreeVel(m, d)
 
     # frames ------------------------------------------------------------------
     @property

@@ -87,6 +87,7 @@ class LowerBodyPlanner:
         self.swing_from_yaw = 0.0
         self.next_swing = 0
         self.last_moving = False
+        self._settled = False  # feet checked against their nominal spots since the last motion
 
     def _nominal_foot(self, k: int, xy: np.ndarray, yaw: float) -> np.ndarray:
         side = 1.0 if k == 0 else -1.0
@@ -109,11 +110,14 @@ class LowerBodyPlanner:
             self.path_yaw = wrap(self.path_yaw + wz * dt)
 
         # gait: alternate swings while moving or while the feet are far from their nominal spots
-        if self.swing < 0:
+        if moving:
+            self._settled = False
+        if self.swing < 0 and not self._settled:
             far = max(np.linalg.norm(self.feet_w[k, :2] - self._nominal_foot(k, self.path_xy, self.path_yaw)[:2])
                       for k in range(2))
             yaw_far = max(abs(wrap(self.feet_yaw[k] - self.path_yaw)) for k in range(2))
-            if moving or far > 0.03 or yaw_far > 0.08:
+            self._settled = not (moving or far > 0.03 or yaw_far > 0.08)
+            if not self._settled:
                 self.swing = self.next_swing
                 self.swing_t = 0.0
                 self.swing_from = self.feet_w[self.swing].copy()
