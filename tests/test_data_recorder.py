@@ -125,14 +125,15 @@ def test_bad_frame_raises_and_leaves_the_dataset_at_its_last_episode(tmp_path: P
 
 
 def test_keep_failures_false_drops_failed_attempts(tmp_path: Path) -> None:
-    src = SyntheticSource(frames_per_episode=4, image_size=IMG, success_prob=0.5)
-    summary = record_episodes(src, tmp_path / "d", 3, _cfg(keep_failures=False, seed=11, max_attempts=40))
+    src = SyntheticSource(frames_per_episode=3, image_size=IMG, success_prob=0.7)
+    summary = record_episodes(src, tmp_path / "d", 3, _cfg(keep_failures=False, seed=13, max_attempts=40))
     meta = load_chip_meta(tmp_path / "d")
     assert summary.episodes == 3 and all(e.success for e in meta.episodes)
-    expected_fail = sum(not src.plan(11 + a).success for a in range(summary.attempts))
+    expected_fail = sum(not src.plan(13 + a).success for a in range(summary.attempts))
+    assert expected_fail > 0  # the seeds chosen include failures
     assert summary.failures_dropped == expected_fail == meta.failures_dropped
     assert summary.attempts == 3 + expected_fail == meta.next_attempt
-    assert [e.seed for e in meta.episodes] == [11 + a for a in range(summary.attempts) if src.plan(11 + a).success]
+    assert [e.seed for e in meta.episodes] == [13 + a for a in range(summary.attempts) if src.plan(13 + a).success]
 
 
 def test_crash_after_lerobot_save_but_before_commit_is_rolled_back(tmp_path: Path) -> None:
@@ -240,3 +241,12 @@ def test_source_must_return_a_result(tmp_path: Path) -> None:
     rec.close()
     assert r is not None and r.instruction == "custom" and r.info == {"failure_mode": "timeout"} and not r.success
     assert load_chip_meta(tmp_path / "r").episodes[0].info == {"failure_mode": "timeout"}
+
+
+def test_resume_refuses_a_different_image_size_or_fps(tmp_path: Path) -> None:
+    src = SyntheticSource(frames_per_episode=3, image_size=IMG)
+    record_episodes(src, tmp_path / "d", 1, _cfg())
+    with pytest.raises(ShapeError, match="same image size"):
+        DatasetRecorder(tmp_path / "d", RecorderConfig(instruction="x", image_size=(64, 64)), resume=True)
+    with pytest.raises(ShapeError, match="same fps"):
+        DatasetRecorder(tmp_path / "d", RecorderConfig(instruction="x", fps=30), resume=True)

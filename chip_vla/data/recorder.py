@@ -164,6 +164,10 @@ class DatasetRecorder:
             self.repaired = repair(self.root)
             self.meta = load_chip_meta(self.root) or ChipMeta()  # repair() raised if it were missing
             self._image_size: tuple[int, int] | None = self._image_size_on_disk()
+            fps = int(json.loads((self.root / "meta/info.json").read_text(encoding="utf-8"))["fps"])
+            if fps != self.config.fps:
+                raise ShapeError(self.root / "meta/info.json", "fps", f"is {fps} on disk but the config asks for "
+                                 f"{self.config.fps}", "the same fps when resuming")
             if self.config.image_size is not None and tuple(self.config.image_size) != self._image_size:
                 raise ShapeError(self.root / "meta/info.json", C.OBS_IMAGE_LEFT,
                                  f"images are {self._image_size} on disk but the config asks for "
