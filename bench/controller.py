@@ -186,12 +186,14 @@ def time_controller(g1, seconds: float) -> dict:
     hold = loop.hold_input()
     ctrl = loop.controller
     step_times: list[float] = []
+    step_cpu: list[float] = []
     inner = ctrl.step
 
     def timed_step(cmd, pr):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.thread_time()
         out = inner(cmd, pr)
         step_times.append(time.perf_counter() - t)
+        step_cpu.append(time.thread_time() - c)
         return out
 
     ctrl.step = timed_step  # instance attribute: the loop calls self.controller.step
@@ -202,13 +204,14 @@ def time_controller(g1, seconds: float) -> dict:
     pos = (1 - ramp) * hold.targets.pos[None] + ramp * pos
     cmds = [ControlInput(ThreePoint(pos[i], rot[i]), np.full(2, 0.02), np.zeros(2), hold.base) for i in range(len(t))]
     sim0 = loop.sim.time
-    w0 = time.perf_counter()
+    w0, c0 = time.perf_counter(), time.thread_time()
     for c in cmds:
         loop.step(c)
-    wall = time.perf_counter() - w0
+    wall, cpu = time.perf_counter() - w0, time.thread_time() - c0
     sim = loop.sim.time - sim0
     st = np.array(step_times[5:]) * 1e3
     return {"controller_step_ms": float(st.mean()), "controller_step_ms_p95": float(np.percentile(st, 95)),
+            "controller_step_cpu_ms": float(np.mean(step_cpu[5:]) * 1e3), "sim_rtf_cpu": sim / cpu,
             "sim_rtf": sim / wall, "rtf_sim_s": sim, "rtf_wall_s": wall, "control_dt_s": loop.control_dt,
             "physics_dt_s": float(g1.model.opt.timestep), "fell": bool(ex.fallen(loop)),
             "assists": dict(loop.sim.assists)}
@@ -225,11 +228,12 @@ def time_render(g1, n_pairs: int) -> dict:
     with StereoRenderer(g1) as r:
         for _ in range(3):
             r.stereo(d)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         for _ in range(n_pairs):
             left, _right = r.stereo(d)
-        dt = time.perf_counter() - t
-    return {"fps": n_pairs / dt, "size": list(left.shape), "faces": int(g1.model.mesh_facenum.sum())}
+        dt, cpu = time.perf_counter() - t, time.process_time() - c
+    return {"fps": n_pairs / dt, "fps_cpu": n_pairs / cpu, "size": list(left.shape),
+            "faces": int(g1.model.mesh_facenum.sum())}
 
 
 # ----------------------------------------------------------------------------- report
@@ -385,12 +389,15 @@ def main(argv=None) -> int:
           f"{os.cpu_count()} CPUs; {platform.processor() or platform.machine()})")
     print(f"controller step (ModelBasedController.step alone): {timing['controller_step_ms']:.3f} ms mean, "
           f"{timing['controller_step_ms_p95']:.3f} ms p95; control dt {timing['control_dt_s'] * 1e3:.0f} ms, "
-          f"physics dt {timing['physics_dt_s'] * 1e3:.1f} ms")
+          f"physics dt {timing['physics_dt_s'] * 1e3:.1f} ms; {timing['controller_step_cpu_ms']:.3f} ms of CPU time")
     print(f"sim RTF (physics + controller, no rendering, standing with arm motion, assist off): "
-          f"{timing['sim_rtf']:.2f} ({timing['rtf_sim_s']:.1f} sim s in {timing['rtf_wall_s']:.1f} wall s)")
+          f"{timing['sim_rtf']:.2f} ({timing['rtf_sim_s']:.1f} sim s in {timing['rtf_wall_s']:.1f} wall s; "
+          f"{timing['sim_rtf_cpu']:.2f} per CPU second)")
     print(f"stereo render: {rend['fps']:.1f} pairs/s at {rend['size'][0]}x{rend['size'][1]} (decimated meshes, "
           f"{rend['faces']} faces); full meshes ({rend_full['faces']} faces): {rend_full['fps']:.1f} pairs/s; "
-          f"renderer MUJOCO_GL={os.environ.get('MUJOCO_GL')}")
+          f"renderer MUJOCO_GL={os.environ.get('MUJOCO_GL')}; per CPU second (all render threads): "
+          f"{rend['fps_cpu']:.1f} / {rend_full['fps_cpu']:.1f}")
+    print("(the *_cpu figures divide by CPU time instead of wall time: what an unloaded core would give)")
 
     fig = {
         "compliance_rel_err_max": rel_max, **per_c_err,
@@ -414,6 +421,8 @@ def main(argv=None) -> int:
         "controller_step_ms": timing["controller_step_ms"], "sim_rtf": timing["sim_rtf"],
         "stereo_render_fps": rend["fps"], "stereo_render_fps_full_mesh": rend_full["fps"],
         "stereo_size": rend["size"][:2],
+        "controller_step_cpu_ms": timing["controller_step_cpu_ms"], "sim_rtf_cpu": timing["sim_rtf_cpu"],
+        "stereo_render_fps_cpu": rend["fps_cpu"], "stereo_render_fps_full_mesh_cpu": rend_full["fps_cpu"],
     }
     fig["assists"] = {
         "hooke": "base_assist=hold (pelvis softly held)", "both_hands": both["assists"]["base_assist"],

@@ -187,7 +187,7 @@ def _hand_sweep(hand_name: str, cfg: DemoConfig, model_config, seg_path: str | N
             off = pos[1 + hand] - hold.targets.pos[1 + hand]
             push_on = bool(np.any(f_w))
             cap = (f"{hand_name} wrist  1/k = {c:.3f} m/N  F = {f:+.1f} N along {cfg.axis} "
-                   f"{'(ON)' if push_on else '(off)'}\n"
+                   f"{'ON' if push_on else '(not applied)'}\n"
                    f"offset from target: {100 * off[AXES[cfg.axis]]:+.1f} cm  (1/k)F = {100 * c * f:+.1f} cm\n"
                    f"t = {lp.sim.time:.2f} s   base assist: {cfg.assist}")
             writer.write(compose_frame(scene, left, right, cap))
