@@ -11,7 +11,14 @@ import shutil
 
 import pytest
 import torch
-from test_model_helpers import KnownFunctionDataset, known_data, observation, tiny_config, tiny_train
+from test_model_helpers import (  # noqa: F401 (fixture)
+    KnownFunctionDataset,
+    known_data,
+    observation,
+    single_thread,
+    tiny_config,
+    tiny_train,
+)
 
 from chip_vla.constants import BATCH_ACTION
 from chip_vla.model.checkpoint import load_policy, save_pretrained
@@ -20,6 +27,8 @@ from chip_vla.model.data_bridge import TrainingData, check_features
 from chip_vla.model.errors import CheckpointError, ConfigError, DatasetMismatchError, OutputExistsError
 from chip_vla.model.modeling_chip_vla import ChipVLAPolicy
 from chip_vla.model.training import finetune
+
+pytestmark = pytest.mark.usefixtures("single_thread")
 
 
 @pytest.fixture(scope="module")

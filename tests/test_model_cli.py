@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from test_model_helpers import tiny_config
+from test_model_helpers import single_thread, tiny_config  # noqa: F401 (fixture)
 
 from chip_vla import cli
 from chip_vla.model.configuration_chip_vla import config_to_dict
@@ -22,6 +22,8 @@ from chip_vla.model.run_logs import read_csv
 pytest.importorskip("chip_vla.data.training")
 
 TRAIN = {"save_every": 2, "val_every": 2, "log_every": 1, "val_batches": 1, "num_workers": 0}
+
+pytestmark = pytest.mark.usefixtures("single_thread")
 
 
 def _yaml(tmp_path: Path, **model) -> Path:

@@ -6,12 +6,14 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
-from test_model_helpers import INSTRUCTIONS, known_data, observation, tiny_config
+from test_model_helpers import INSTRUCTIONS, known_data, observation, single_thread, tiny_config  # noqa: F401 (fixture)
 
 from chip_vla.model import encoders
 from chip_vla.model.encoders import InstructionTable, random_shift, resolve_text_encoder
 from chip_vla.model.layers import CategorySpecificLinear
 from chip_vla.model.modeling_chip_vla import ChipVLAPolicy
+
+pytestmark = pytest.mark.usefixtures("single_thread")
 
 
 def test_auto_text_encoder_falls_back_to_a_learned_table(monkeypatch):

@@ -7,13 +7,15 @@ import math
 import numpy as np
 import pytest
 import torch
-from test_model_helpers import known_data, tiny_config
+from test_model_helpers import known_data, single_thread, tiny_config  # noqa: F401 (fixture)
 
 from chip_vla.constants import BATCH_ACTION, BATCH_ACTION_PAD
 from chip_vla.model import flow_matching as fm
 from chip_vla.model.modeling_chip_vla import ChipVLAPolicy, fill_padded
 
 S, ALPHA = 0.999, 1.5
+
+pytestmark = pytest.mark.usefixtures("single_thread")
 
 
 def test_time_range_and_distribution_match_gr00t_law():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from torch.utils.data import Dataset
 
@@ -134,3 +135,13 @@ def observation(cfg: ChipVLAConfig, batch: int = 2, seed: int = 0) -> dict:
                                         generator=g, dtype=torch.uint8),
             BATCH_STATE: torch.rand(batch, layout.STATE_DIM, generator=g) * 2 - 1,
             BATCH_INSTRUCTION: [INSTRUCTIONS[i % 2] for i in range(batch)]}
+
+
+@pytest.fixture
+def single_thread():
+    """Run a test with one torch thread: on a shared 2-core machine two OpenMP threads per process
+    oversubscribe the cores and a small training step gets ~10x slower."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

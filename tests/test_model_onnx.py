@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from test_model_helpers import INSTRUCTIONS, known_data, observation, tiny_config
+from test_model_helpers import INSTRUCTIONS, known_data, observation, single_thread, tiny_config  # noqa: F401 (fixture)
 
 from chip_vla import cli
 from chip_vla.model.checkpoint import save_pretrained
@@ -14,6 +14,8 @@ from chip_vla.model.modeling_chip_vla import ChipVLAPolicy
 from chip_vla.model.onnx_policy import OnnxPolicy, export_onnx, load_any_policy
 
 TOL = 1e-4
+
+pytestmark = pytest.mark.usefixtures("single_thread")
 
 
 def _trained_like(cfg, seed=0):

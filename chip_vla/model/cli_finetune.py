@@ -30,6 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from checkpoints/last")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None)
     p.add_argument("--num-workers", type=int, default=None, help="DataLoader worker processes")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads per process (0: one per core)")
     p.add_argument("--cache-dir", type=Path, default=None, help="decoded-frame cache for the dataset reader")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
 
@@ -49,7 +50,7 @@ def build_run_config(args: argparse.Namespace):
         model, train = PRESETS[args.preset or "cpu"]()
         run = RunConfig(model=model, train=train)
     over = {k: v for k, v in (("steps", args.steps), ("batch_size", args.batch_size), ("device", args.device),
-                              ("num_workers", args.num_workers)) if v is not None}
+                              ("num_workers", args.num_workers), ("torch_threads", args.threads)) if v is not None}
     from chip_vla.model.configuration_chip_vla import TrainConfig, config_from_dict
 
     train = config_from_dict(TrainConfig, over, "command line", base=run.train)

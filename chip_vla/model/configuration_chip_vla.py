@@ -179,6 +179,7 @@ class TrainConfig:
     seed: int = 0  # seeds weights, data order, noise and time samples
     device: str = "auto"  # "auto" | "cpu" | "cuda"
     mixed_precision: str = "no"  # "no" | "bf16" | "fp16" (GPU only)
+    torch_threads: int = 0  # intra-op CPU threads per process; 0 keeps torch's default (one per core)
 
     def __post_init__(self) -> None:
         self.betas = (float(self.betas[0]), float(self.betas[1]))
@@ -195,7 +196,7 @@ class TrainConfig:
             raise ConfigError(f"grad_clip_norm={self.grad_clip_norm} must be >= 0")
         if not 0.0 < self.val_fraction < 1.0:
             raise ConfigError(f"val_fraction={self.val_fraction} must be in (0, 1)")
-        for name in ("keep_last", "val_batches", "num_workers"):
+        for name in ("keep_last", "val_batches", "num_workers", "torch_threads"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name}={getattr(self, name)} must be >= 0")
         if self.save_every % self.log_every:

@@ -166,6 +166,8 @@ def finetune(out: str | Path, data: TrainingData, run_cfg: RunConfig, resume: bo
             start_ckpt = (out / ck.CHECKPOINTS / ck.LAST).resolve()
     tc = run_cfg.train
     acc = _accelerator(tc.device, tc.mixed_precision)
+    if tc.torch_threads:
+        torch.set_num_threads(tc.torch_threads)
     main = acc.is_main_process
 
     torch.manual_seed(tc.seed)
@@ -194,7 +196,9 @@ def finetune(out: str | Path, data: TrainingData, run_cfg: RunConfig, resume: bo
         ck.write_json(out / ck.STATS_NAME, policy.stats.to_dict())
 
     params = [p for p in policy.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=tc.lr, betas=tc.betas, eps=tc.adam_eps, weight_decay=tc.weight_decay)
+    # fused: one kernel for all parameters (CPU and CUDA); the per-tensor loop costs ~20 % of a small step
+    opt = torch.optim.AdamW(params, lr=tc.lr, betas=tc.betas, eps=tc.adam_eps, weight_decay=tc.weight_decay,
+                            fused=acc.device.type in ("cpu", "cuda"))
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(tc.steps, tc.warmup_ratio))
     start = 0
     if train_state is not None:
