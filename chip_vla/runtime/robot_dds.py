@@ -1,0 +1,516 @@
+"""The real (or loopback) Unitree G1 over unitree_sdk2 DDS: ``rt/lowstate`` in, ``rt/lowcmd`` out at 500 Hz.
+
+:class:`DDSRobot` is the robot counterpart of :class:`chip_vla.runtime.sim.G1Sim`: ``apply(MotorCommand)``
+and ``proprio()``, so the same :class:`~chip_vla.runtime.controller.LocalController` drives either
+(:class:`RobotControlLoop` is the counterpart of ``SimControlLoop``). A publisher thread runs at
+``rate_hz`` (500 by default) and, every tick, against the **latest** state:
+
+1. takes every pending ``LowState_``, rejects bad CRC / non-finite / wrong-size samples (counted in
+   :attr:`DDSRobot.stats`), and keeps the newest valid one;
+2. evaluates the newest :class:`MotorCommand`: the ``coupling`` blocks become feed-forward torque
+   ``C (q_des - q) + E (dq_des - dq)`` at this tick's ``q, dq`` (the 500 Hz counterpart of the sim
+   evaluating them every physics step); targets are clamped into the joint range (minus a margin) and
+   the predicted motor torque ``kp (q_des - q) + kd (dq_des - dq) + tau_ff`` is clamped to the effort
+   limit by adjusting ``tau_ff`` (:func:`evaluate_command`);
+3. publishes a ``LowCmd_``: slots 0..28 enabled (``mode`` 1), ``mode_pr`` from the config,
+   ``mode_machine`` copied from the latest ``LowState_``, Unitree's CRC.
+
+Safety: the :class:`~chip_vla.runtime.watchdog.Watchdog` (injectable clock, 100 ms by default) damps
+when commands stop or states stop; the :class:`~chip_vla.runtime.watchdog.EStop` damps immediately;
+both latch. Damping is ``kp = 0, kd = damping_kd, tau = 0`` on all 29 motors. Nothing is published
+before the first valid ``LowState_`` (``mode_machine`` is unknown until then). ``dry_run`` prints the
+commands instead of publishing them (it still reads ``rt/lowstate`` when a robot is there).
+
+Python's GIL hands over between threads every 5 ms by default, which would starve a 500 Hz thread
+next to a busy controller; ``gil_switch_interval_s`` (0.5 ms) lowers it for the process.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol, TextIO
+
+import numpy as np
+
+from chip_vla.layout import JOINT_NAMES, NUM_JOINTS
+from chip_vla.runtime import dds_messages as dm
+from chip_vla.runtime.types import ControlInput, MotorCommand, Proprio
+from chip_vla.runtime.watchdog import Clock, EStop, Watchdog, WatchdogConfig
+
+# Joint range [rad] and motor effort limit [N m] of the G1 29-DoF (mjlab's MJCF and actuator constants,
+# JOINT_NAMES order); tests/test_robot_loopback.py checks them against the compiled model.
+G1_JOINT_RANGE: tuple[tuple[float, float], ...] = (
+    (-2.5307, 2.8798), (-0.5236, 2.9671), (-2.7576, 2.7576), (-0.087267, 2.8798), (-0.87267, 0.5236),
+    (-0.2618, 0.2618),
+    (-2.5307, 2.8798), (-2.9671, 0.5236), (-2.7576, 2.7576), (-0.087267, 2.8798), (-0.87267, 0.5236),
+    (-0.2618, 0.2618),
+    (-2.618, 2.618), (-0.52, 0.52), (-0.52, 0.52),
+    (-3.0892, 2.6704), (-1.5882, 2.2515), (-2.618, 2.618), (-1.0472, 2.0944), (-1.97222, 1.97222),
+    (-1.61443, 1.61443), (-1.61443, 1.61443),
+    (-3.0892, 2.6704), (-2.2515, 1.5882), (-2.618, 2.618), (-1.0472, 2.0944), (-1.97222, 1.97222),
+    (-1.61443, 1.61443), (-1.61443, 1.61443),
+)
+G1_EFFORT: tuple[float, ...] = (88, 139, 88, 139, 50, 50, 88, 139, 88, 139, 50, 50, 88, 50, 50,
+                                25, 25, 25, 25, 25, 5, 5, 25, 25, 25, 25, 25, 5, 5)
+
+RobotMode = str  # 'no_state' | 'waiting' | 'active' | 'damping' | 'estop'
+
+
+class RobotError(RuntimeError):
+    """The robot backend cannot do what was asked (no state in time, bad command shape, ...)."""
+
+
+@dataclass(frozen=True)
+class MotorLimits:
+    """Per-joint limits the backend enforces (JOINT_NAMES order)."""
+
+    q_min: np.ndarray  # (29,) [rad]
+    q_max: np.ndarray  # (29,) [rad]
+    effort: np.ndarray  # (29,) [N m]
+
+    @classmethod
+    def g1(cls) -> MotorLimits:
+        r = np.array(G1_JOINT_RANGE, float)
+        return cls(r[:, 0], r[:, 1], np.array(G1_EFFORT, float))
+
+    @classmethod
+    def from_model(cls, g1) -> MotorLimits:
+        """From a compiled :class:`chip_vla.runtime.g1.G1Model` (joint ranges and motor effort limits)."""
+        m = g1.model
+        r = np.array([m.jnt_range[m.joint(j).id] for j in JOINT_NAMES], float)
+        return cls(r[:, 0], r[:, 1], np.array([s.effort_limit for s in g1.motors], float))
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """The DDS robot backend."""
+
+    # ---- transport
+    domain_id: int = 0  # DDS domain (the G1 uses 0)
+    interface: str | None = "lo"  # network interface to the robot, e.g. "enp2s0"; "lo" for chip-vla sim-robot
+    lowcmd_topic: str = "rt/lowcmd"
+    lowstate_topic: str = "rt/lowstate"
+    odom_topic: str | None = "rt/sportmodestate"  # base position/velocity (SportModeState_); None: not used
+    # ---- publisher
+    rate_hz: float = 500.0  # LowCmd rate [Hz]
+    mode_pr: int = 0  # 0: ankle pitch/roll (PR) mode, as Unitree's G1 examples
+    gil_switch_interval_s: float | None = 0.0005  # sys.setswitchinterval for the process (None: leave it)
+    # ---- safety
+    watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
+    damping_kd: float = 2.0  # motor damping in damping mode [N m s/rad]
+    joint_margin: float = 0.02  # targets are clamped this far inside the joint range [rad]
+    torque_fraction: float = 1.0  # predicted torque is clamped to this fraction of the effort limit
+    # ---- dry run
+    dry_run: bool = False  # print commands instead of publishing them
+    print_every: int = 50  # dry run: print every N-th command (50 = 10 Hz at 500 Hz)
+    # ---- proprioception
+    nominal_base_height: float = 0.76  # base z reported when no odometry arrives [m]
+
+    def __post_init__(self) -> None:
+        if not 10.0 <= self.rate_hz <= 2000.0:
+            raise ValueError(f"RobotConfig.rate_hz must be in [10, 2000], got {self.rate_hz}")
+        if self.damping_kd < 0:
+            raise ValueError(f"RobotConfig.damping_kd must be >= 0, got {self.damping_kd}")
+        if not 0.0 < self.torque_fraction <= 1.0:
+            raise ValueError(f"RobotConfig.torque_fraction must be in (0, 1], got {self.torque_fraction}")
+        if self.print_every < 1:
+            raise ValueError(f"RobotConfig.print_every must be >= 1, got {self.print_every}")
+
+
+# ----------------------------------------------------------------------------- command evaluation
+@dataclass
+class Evaluated:
+    """One tick's motor targets (29 each) and what the clamps did."""
+
+    q: np.ndarray
+    dq: np.ndarray
+    kp: np.ndarray
+    kd: np.ndarray
+    tau: np.ndarray
+    q_clamped: np.ndarray  # (29,) bool
+    torque_clamped: np.ndarray  # (29,) bool
+
+
+def evaluate_command(cmd: MotorCommand, q: np.ndarray, dq: np.ndarray, limits: MotorLimits,
+                     joint_margin: float = 0.0, torque_fraction: float = 1.0) -> Evaluated:
+    """Motor targets for the current state ``q, dq``: coupling as feed-forward torque, then the clamps.
+
+    tau_ff = tau + sum_blocks [C (q_des - q) + E (dq_des - dq)] over each block's joints; q_des is clipped
+    to [q_min + margin, q_max - margin]; then tau_ff is shifted so that the predicted motor torque
+    kp (q_des - q) + kd (dq_des - dq) + tau_ff lies within +-torque_fraction * effort.
+    """
+    tau = np.array(cmd.tau, float)
+    if cmd.coupling:
+        for idx, C, E in cmd.coupling:
+            idx = np.asarray(idx)
+            tau[idx] += C @ (cmd.q[idx] - q[idx]) + E @ (cmd.dq[idx] - dq[idx])
+    lo, hi = limits.q_min + joint_margin, limits.q_max - joint_margin
+    q_des = np.minimum(np.maximum(cmd.q, lo), hi)
+    pred = cmd.kp * (q_des - q) + cmd.kd * (cmd.dq - dq) + tau
+    lim = torque_fraction * limits.effort
+    excess = pred - np.minimum(np.maximum(pred, -lim), lim)
+    return Evaluated(q_des, np.array(cmd.dq, float), np.array(cmd.kp, float), np.array(cmd.kd, float),
+                     tau - excess, q_des != cmd.q, excess != 0)
+
+
+def _check_command(cmd: MotorCommand) -> None:
+    for name in ("q", "dq", "kp", "kd", "tau"):
+        v = np.asarray(getattr(cmd, name))
+        if v.shape != (NUM_JOINTS,):
+            raise RobotError(f"MotorCommand.{name} has shape {v.shape}, expected ({NUM_JOINTS},)")
+        if not np.all(np.isfinite(v)):
+            raise RobotError(f"MotorCommand.{name} contains NaN/inf")
+    if np.any(np.asarray(cmd.kp) < 0) or np.any(np.asarray(cmd.kd) < 0):
+        raise RobotError("MotorCommand kp/kd must be >= 0")
+
+
+# ----------------------------------------------------------------------------- transports
+class LowLevelTransport(Protocol):
+    def write_cmd(self, data: bytes) -> None: ...
+
+    def poll_state(self) -> list[bytes]: ...
+
+    def poll_odom(self) -> list[bytes]: ...
+
+
+class DdsTransport:
+    """``rt/lowcmd`` writer + ``rt/lowstate`` (+ odometry) readers on one DDS domain."""
+
+    def __init__(self, cfg: RobotConfig, publish: bool = True) -> None:
+        from unitree_sdk2py.idl.unitree_go.msg.dds_ import SportModeState_
+        from unitree_sdk2py.idl.unitree_hg.msg.dds_ import LowCmd_, LowState_
+
+        from chip_vla.runtime.dds_io import DdsDomain
+
+        self.dds = DdsDomain(cfg.domain_id, cfg.interface)
+        self._cmd = self.dds.writer(cfg.lowcmd_topic, LowCmd_) if publish else None
+        self._state = self.dds.reader(cfg.lowstate_topic, LowState_, depth=16)
+        self._odom = self.dds.reader(cfg.odom_topic, SportModeState_) if cfg.odom_topic else None
+
+    def write_cmd(self, data: bytes) -> None:
+        if self._cmd is None:
+            raise RobotError("this DDS transport is read-only (dry run)")
+        self._cmd.write(data)
+
+    def poll_state(self) -> list[bytes]:
+        return self._state.take()
+
+    def poll_odom(self) -> list[bytes]:
+        return self._odom.take() if self._odom is not None else []
+
+
+class MemoryTransport:
+    """In-process transport for tests and dry runs: states are pushed in, commands collected."""
+
+    def __init__(self, keep: int = 1000) -> None:
+        self.states: list[bytes] = []
+        self.odom: list[bytes] = []
+        self.written: deque[bytes] = deque(maxlen=keep)
+
+    def push_state(self, data: bytes) -> None:
+        self.states.append(data)
+
+    def write_cmd(self, data: bytes) -> None:
+        self.written.append(data)
+
+    def poll_state(self) -> list[bytes]:
+        out, self.states = self.states, []
+        return out
+
+    def poll_odom(self) -> list[bytes]:
+        out, self.odom = self.odom, []
+        return out
+
+
+class DryRunTransport:
+    """Prints what would be published (every ``print_every``-th command); reads state from ``inner``."""
+
+    def __init__(self, inner: LowLevelTransport | None, print_every: int = 50, out: TextIO | None = None) -> None:
+        self.inner = inner
+        self.print_every = print_every
+        self.out = out or sys.stdout
+        self.count = 0
+
+    def write_cmd(self, data: bytes) -> None:
+        self.count += 1
+        if (self.count - 1) % self.print_every:
+            return
+        rec = dm.lowcmd_from_wire(data)
+        m = rec["motor_cmd"][: dm.NUM_BODY_MOTORS]
+        print(f"[dry-run] lowcmd #{self.count} crc={int(rec['crc']):#010x} mode_machine={int(rec['mode_machine'])} "
+              f"enabled={int(np.count_nonzero(m['mode']))} kp=[{m['kp'].min():.1f},{m['kp'].max():.1f}] "
+              f"kd=[{m['kd'].min():.2f},{m['kd'].max():.2f}] |tau_ff|max={np.abs(m['tau']).max():.2f} "
+              f"q[0:3]={np.round(m['q'][:3], 3).tolist()}", file=self.out, flush=True)
+
+    def poll_state(self) -> list[bytes]:
+        return self.inner.poll_state() if self.inner is not None else []
+
+    def poll_odom(self) -> list[bytes]:
+        return self.inner.poll_odom() if self.inner is not None else []
+
+
+# ----------------------------------------------------------------------------- the robot
+@dataclass
+class RobotStats:
+    ticks: int = 0
+    published: int = 0
+    overruns: int = 0  # ticks that started more than one period late
+    states_ok: int = 0
+    states_rejected: dict[str, int] = field(default_factory=dict)  # reason (first words) -> count
+    last_reject: str | None = None
+    q_clamped_ticks: int = 0
+    torque_clamped_ticks: int = 0
+    mode_log: list[tuple[float, str, str]] = field(default_factory=list)  # (t, mode, reason)
+
+
+def _reject_key(reason: str) -> str:
+    return reason.split(":")[0]
+
+
+class DDSRobot:
+    """The G1 behind unitree_sdk2 DDS, with the same ``apply`` / ``proprio`` surface as the sim."""
+
+    def __init__(self, config: RobotConfig | None = None, limits: MotorLimits | None = None,
+                 transport: LowLevelTransport | None = None, clock: Clock = time.monotonic) -> None:
+        self.cfg = config or RobotConfig()
+        self.limits = limits or MotorLimits.g1()
+        self.clock = clock
+        if transport is None:
+            transport = DdsTransport(self.cfg, publish=not self.cfg.dry_run)
+        if self.cfg.dry_run and not isinstance(transport, DryRunTransport):
+            transport = DryRunTransport(transport, self.cfg.print_every)
+        self.transport = transport
+        self.watchdog = Watchdog(self.cfg.watchdog, clock)
+        self.estop_latch = EStop()
+        self.stats = RobotStats()
+        self._lock = threading.Lock()
+        self._state: np.ndarray | None = None
+        self._state_t: float | None = None
+        self._odom: tuple[np.ndarray, np.ndarray] | None = None
+        self._cmd: MotorCommand | None = None
+        self._rec = dm.new_lowcmd()
+        self._mode: RobotMode = "no_state"
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._tick_times: deque[float] = deque(maxlen=1000)
+        self.on_mode_change: Callable[[str, str], None] | None = None
+
+    # ------------------------------------------------------------------ commands and state
+    def apply(self, cmd: MotorCommand) -> None:
+        """Set the command the publisher evaluates from now on (feeds the watchdog)."""
+        _check_command(cmd)
+        with self._lock:
+            self._cmd = cmd
+        self.watchdog.command_received()
+
+    def proprio(self) -> Proprio | None:
+        """Proprioception from the newest valid ``LowState_`` (None before the first one)."""
+        with self._lock:
+            rec, t, odom = self._state, self._state_t, self._odom
+        if rec is None:
+            return None
+        return proprio_from_lowstate(rec, odom, self.cfg.nominal_base_height, t or 0.0)
+
+    def wait_for_state(self, timeout_s: float = 5.0) -> Proprio:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            pr = self.proprio()
+            if pr is not None:
+                return pr
+            if self._thread is None:
+                self.tick()
+            time.sleep(0.005)
+        raise RobotError(f"no valid {self.cfg.lowstate_topic} within {timeout_s:.1f} s on DDS domain "
+                         f"{self.cfg.domain_id}, interface {self.cfg.interface!r} (is the robot / chip-vla sim-robot up?"
+                         f" rejected so far: {self.stats.states_rejected or 'none'})")
+
+    @property
+    def mode(self) -> RobotMode:
+        return self._mode
+
+    def estop(self, reason: str = "e-stop") -> None:
+        self.estop_latch.trigger(reason)
+
+    def release_estop(self) -> None:
+        self.estop_latch.release()
+
+    def rearm(self) -> None:
+        """Leave a watchdog trip; the next command resumes control."""
+        self.watchdog.rearm()
+
+    # ------------------------------------------------------------------ one publisher tick
+    def _poll(self, now: float) -> None:
+        newest = None
+        for data in self.transport.poll_state():
+            try:
+                rec = dm.lowstate_from_wire(data)
+                errors = dm.lowstate_errors(rec)
+            except dm.MessageError as e:
+                errors = [str(e)]
+            if errors:
+                key = _reject_key(errors[0])
+                self.stats.states_rejected[key] = self.stats.states_rejected.get(key, 0) + 1
+                self.stats.last_reject = "; ".join(errors)
+                continue
+            newest = rec
+            self.stats.states_ok += 1
+        if newest is not None:
+            with self._lock:
+                self._state, self._state_t = newest, now
+            self.watchdog.state_received(now)
+        if self.stats.ticks % 10 == 0:
+            odom = self.transport.poll_odom()
+            if odom:
+                try:
+                    o = dm.odom_from_wire(odom[-1])
+                except dm.MessageError:
+                    o = None
+                if o is not None:
+                    with self._lock:
+                        self._odom = o
+
+    def _set_mode(self, mode: RobotMode, reason: str, now: float) -> None:
+        if mode != self._mode:
+            self._mode = mode
+            self.stats.mode_log.append((now, mode, reason))
+            if self.on_mode_change is not None:
+                self.on_mode_change(mode, reason)
+
+    def tick(self, now: float | None = None) -> np.ndarray | None:
+        """Poll state, evaluate the command against it, publish one ``LowCmd_``; returns the record sent."""
+        now = self.clock() if now is None else now
+        self.stats.ticks += 1
+        self._poll(now)
+        with self._lock:
+            state, cmd = self._state, self._cmd
+        if state is None:
+            self._set_mode("no_state", f"waiting for {self.cfg.lowstate_topic}", now)
+            return None
+        ms = state["motor_state"][: dm.NUM_BODY_MOTORS]
+        q, dq = ms["q"].astype(float), ms["dq"].astype(float)
+        trip = self.watchdog.check(now)
+        if self.estop_latch.active:
+            mode, reason = "estop", self.estop_latch.reason or "e-stop"
+        elif trip is not None:
+            mode, reason = "damping", trip
+        elif cmd is None:
+            mode, reason = "waiting", "no motor command yet"
+        else:
+            mode, reason = "active", ""
+        self._set_mode(mode, reason, now)
+        rec = self._rec
+        rec["mode_pr"] = self.cfg.mode_pr
+        rec["mode_machine"] = state["mode_machine"]
+        m = rec["motor_cmd"]
+        m["mode"][: dm.NUM_BODY_MOTORS] = 1
+        if mode == "active":
+            ev = evaluate_command(cmd, q, dq, self.limits, self.cfg.joint_margin, self.cfg.torque_fraction)
+            m["q"][:NUM_JOINTS], m["dq"][:NUM_JOINTS] = ev.q, ev.dq
+            m["kp"][:NUM_JOINTS], m["kd"][:NUM_JOINTS], m["tau"][:NUM_JOINTS] = ev.kp, ev.kd, ev.tau
+            self.stats.q_clamped_ticks += int(ev.q_clamped.any())
+            self.stats.torque_clamped_ticks += int(ev.torque_clamped.any())
+        else:
+            m["q"][:NUM_JOINTS], m["dq"][:NUM_JOINTS] = q, 0.0
+            m["kp"][:NUM_JOINTS], m["kd"][:NUM_JOINTS], m["tau"][:NUM_JOINTS] = 0.0, self.cfg.damping_kd, 0.0
+        self.transport.write_cmd(dm.lowcmd_to_wire(rec))
+        self.stats.published += 1
+        return rec.copy()
+
+    # ------------------------------------------------------------------ thread
+    def start(self) -> DDSRobot:
+        if self._thread is not None:
+            return self
+        if self.cfg.gil_switch_interval_s is not None:
+            sys.setswitchinterval(self.cfg.gil_switch_interval_s)
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="g1-lowcmd", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        period = 1.0 / self.cfg.rate_hz
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            self.tick()
+            self._tick_times.append(time.monotonic())
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -period:
+                self.stats.overruns += 1
+                next_t = time.monotonic()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+
+    def tick_rate_hz(self) -> float:
+        """Publisher rate over the last (up to) 1000 ticks [Hz]."""
+        t = list(self._tick_times)
+        return (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else 0.0
+
+    def __enter__(self) -> DDSRobot:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def proprio_from_lowstate(rec: np.ndarray, odom: tuple[np.ndarray, np.ndarray] | None,
+                          nominal_height: float, t: float) -> Proprio:
+    """Proprio from a ``LowState_`` record: motors 0..28, the pelvis IMU (wxyz, body-frame gyro), odometry."""
+    ms = rec["motor_state"][: dm.NUM_BODY_MOTORS]
+    imu = rec["imu_state"]
+    if odom is not None:
+        pos, vel = odom
+    else:
+        pos, vel = np.array([0.0, 0.0, nominal_height]), np.zeros(3)
+    return Proprio(q=ms["q"].astype(float), dq=ms["dq"].astype(float), base_pos=pos.copy(),
+                   base_quat=imu["quaternion"].astype(float), base_linvel=vel.copy(),
+                   base_angvel=imu["gyroscope"].astype(float), time=t)
+
+
+class RobotControlLoop:
+    """A LocalController driving a :class:`DDSRobot` at the control rate (the counterpart of SimControlLoop)."""
+
+    def __init__(self, robot: DDSRobot, controller, control_dt: float | None = None) -> None:
+        self.robot = robot
+        self.controller = controller
+        cfg = getattr(controller, "cfg", None)
+        self.control_dt = control_dt or float(getattr(cfg, "control_dt", 0.01))
+        self.last_command: MotorCommand | None = None
+        self._next_t: float | None = None
+        self.late_steps = 0
+
+    def reset(self, timeout_s: float = 5.0) -> Proprio:
+        pr = self.robot.wait_for_state(timeout_s)
+        self.controller.reset(pr)
+        self._next_t = None
+        return pr
+
+    def step(self, cmd: ControlInput, pace: bool = True) -> MotorCommand:
+        """One control step on the newest state; sleeps to the next control tick when ``pace``."""
+        pr = self.robot.proprio()
+        if pr is None:
+            raise RobotError("no robot state: call reset() first")
+        mc = self.controller.step(cmd, pr)
+        self.robot.apply(mc)
+        self.last_command = mc
+        if pace:
+            now = time.monotonic()
+            self._next_t = (self._next_t or now) + self.control_dt
+            delay = self._next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                self.late_steps += 1
+                self._next_t = time.monotonic()
+        return mc
