@@ -85,6 +85,7 @@ def main() -> int:
         "target_onnx_p50_ms": TARGET_ONNX_P50_MS,
         "meets_target": bool(np.percentile(t_onnx, 50) <= TARGET_ONNX_P50_MS),
         "iters": args.iters,
+        "load_avg_1min": round(os.getloadavg()[0], 2),
     }
     print(f"{'backend':<8} {'p50 [ms]':>10} {'p99 [ms]':>10}")
     print(f"{'torch':<8} {res['torch_chunk_ms_p50']:>10.2f} {res['torch_chunk_ms_p99']:>10.2f}")

@@ -35,13 +35,14 @@ def main() -> int:
     ap.add_argument("--batch-size", type=int, default=None)
     ap.add_argument("--num-workers", type=int, default=None)
     ap.add_argument("--window", type=int, default=10, help="log window [steps]; the first window is warm-up")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch default, one per core)")
     args = ap.parse_args()
     model, train = cpu_preset()
     train = type(train)(**{**train.__dict__, "steps": args.steps, "log_every": args.window,
                            "save_every": args.steps * args.window, "val_every": args.steps * 10,
                            "batch_size": args.batch_size or train.batch_size,
                            "num_workers": train.num_workers if args.num_workers is None else args.num_workers,
-                           "device": "auto"})
+                           "device": "auto", "torch_threads": args.threads})
     with tempfile.TemporaryDirectory() as d:
         root = args.dataset
         t0 = time.perf_counter()
@@ -53,9 +54,9 @@ def main() -> int:
         record_s = time.perf_counter() - t0
         data = load_training_data([root], model, train, cache_dir=Path(d) / "cache")
         data.val = None  # throughput only
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         finetune(Path(d) / "run", data, RunConfig(model=model, train=train), progress=False)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         rows = read_csv(Path(d) / "run" / TRAIN_CSV)
     timed = rows[1:] or rows
     sps = sum(r["samples_per_s"] for r in timed) / len(timed)
@@ -67,11 +68,13 @@ def main() -> int:
         "batch_size": train.batch_size,
         "num_workers": train.num_workers,
         "torch_threads": torch.get_num_threads(),
+        "load_avg_1min": round(os.getloadavg()[0], 2),
         "device": "cuda" if torch.cuda.is_available() else "cpu",
         "image_size": model.image_size,
         "steps": args.steps,
         "timed_steps": args.window * len(timed),
         "run_wall_s": round(wall, 1),
+        "main_cpu_s_per_step": round(cpu / args.steps, 3),  # CPU time of the training process (not the workers)
         "dataset_record_s": round(record_s, 1),
         "target_data_wait_frac": 0.1,
     }

@@ -126,3 +126,22 @@ def test_fill_padded_repeats_the_last_valid_step():
     a = torch.arange(2 * 4 * 1, dtype=torch.float32).reshape(2, 4, 1)
     pad = torch.tensor([[False, False, True, True], [False, False, False, False]])
     assert fill_padded(a, pad)[..., 0].tolist() == [[0, 1, 1, 1], [4, 5, 6, 7]]
+
+
+def test_vl_tokens_once_per_chunk_and_one_velocity_per_flow_step(monkeypatch):
+    data = known_data(n_train=4, n_val=2)
+    policy = ChipVLAPolicy.create(tiny_config(num_inference_steps=4), data.stats, data.instructions)
+    calls = {"vl": 0, "v": 0}
+    enc, vel = policy.model.encode_vl, policy.model.velocity
+
+    def count(key, fn):
+        def wrapped(*a, **k):
+            calls[key] += 1
+            return fn(*a, **k)
+        return wrapped
+
+    monkeypatch.setattr(policy.model, "encode_vl", count("vl", enc))
+    monkeypatch.setattr(policy.model, "velocity", count("v", vel))
+    obs = {k: v[:2] for k, v in torch.utils.data.default_collate([data.train[i] for i in range(2)]).items()}
+    policy.predict_action_chunk(obs)
+    assert calls == {"vl": 1, "v": 4}

@@ -104,3 +104,15 @@ def test_frozen_text_encoder_export_and_unseen_instruction(tmp_path):
     obs2 = dict(obs, instruction=[INSTRUCTIONS[1], INSTRUCTIONS[1]])
     assert float((onnx.predict_action_chunk(obs2, noise=noise) - onnx.predict_action_chunk(obs, noise=noise))
                  .abs().max()) > 1e-4
+
+
+def test_export_from_a_damaged_checkpoint_leaves_the_old_file(exported, tmp_path, capsys):
+    policy, out, _ = exported
+    ckpt = save_pretrained(policy, tmp_path / "ckpt")
+    weights = ckpt / "model.safetensors"
+    weights.write_bytes(weights.read_bytes()[:1000])
+    target = tmp_path / "existing.onnx"
+    target.write_bytes(b"old")
+    assert cli.main(["export-onnx", "--checkpoint", str(ckpt), "--out", str(target)]) == 2
+    assert "model.safetensors" in capsys.readouterr().err
+    assert target.read_bytes() == b"old"

@@ -157,7 +157,7 @@ class TrainConfig:
     """Fine-tuning hyper-parameters (GR00T N1.5 fine-tune defaults where it has one)."""
 
     # --- schedule ---------------------------------------------------------------------------------
-    steps: int = 5000  # optimiser steps
+    steps: int = 4000  # optimiser steps (about an hour at the CPU preset on 2 cores)
     batch_size: int = 64  # samples per step and per process (global batch = this x processes)
     lr: float = 1e-4  # peak learning rate
     weight_decay: float = 1e-5  # AdamW weight decay
