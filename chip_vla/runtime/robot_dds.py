@@ -259,7 +259,8 @@ class DryRunTransport:
 class RobotStats:
     ticks: int = 0
     published: int = 0
-    overruns: int = 0  # ticks that started more than one period late
+    overruns: int = 0  # ticks that ended more than one period after their start time
+    lost_ticks: int = 0  # ticks skipped because the thread fell more than max_lag behind
     states_ok: int = 0
     states_rejected: dict[str, int] = field(default_factory=dict)  # reason (first words) -> count
     last_reject: str | None = None
@@ -433,17 +434,23 @@ class DDSRobot:
         return self
 
     def _run(self) -> None:
+        # Fixed-rate schedule: a late tick is followed by the next one at once (catch-up) as long as the
+        # thread is less than max_lag behind; beyond that the schedule restarts from now (ticks are lost).
         period = 1.0 / self.cfg.rate_hz
+        max_lag = max(0.02, 5 * period)
         next_t = time.monotonic()
         while not self._stop.is_set():
             self.tick()
-            self._tick_times.append(time.monotonic())
+            now = time.monotonic()
+            self._tick_times.append(now)
+            if now - next_t > period:
+                self.stats.overruns += 1
             next_t += period
-            delay = next_t - time.monotonic()
+            delay = next_t - now
             if delay > 0:
                 time.sleep(delay)
-            elif delay < -period:
-                self.stats.overruns += 1
+            elif delay < -max_lag:
+                self.stats.lost_ticks += int(-delay / period)
                 next_t = time.monotonic()
 
     def stop(self) -> None:
