@@ -176,10 +176,14 @@ class ReferenceIK:
         self._dof_waist = sl(WAIST)
         self._dof_arms = (sl(LEFT_ARM), sl(RIGHT_ARM))
         self._dof_legs = (sl(LEFT_LEG), sl(RIGHT_LEG))
+        self._last_targets: list = [None] * 5
+        self._last_err = [np.inf] * 5
         self._forward()
 
     def reset(self, q: np.ndarray | None = None) -> None:
         self.q = (self.q_nominal if q is None else np.asarray(q, float)).copy()
+        self._last_targets: list = [None] * 5
+        self._last_err = [np.inf] * 5
         self._forward()
 
     def _forward(self) -> None:
@@ -214,7 +218,18 @@ class ReferenceIK:
         c = self.cfg
         lam2 = c.damping**2
         eye6 = self._eye6
+        # a chain whose target did not move and whose last error was small needs no work
+        tvec = (t.head_pos, t.head_rot, t.wrist_pos[0], t.wrist_rot[0], t.wrist_pos[1], t.wrist_rot[1],
+                t.foot_pos[0], t.foot_rot[0], t.foot_pos[1], t.foot_rot[1])
         active = [True] * 5
+        for ch in range(5):
+            last = self._last_targets[ch]
+            if last is not None:
+                still = float(np.abs(tvec[2 * ch] - last[0]).max()) < 1e-4 and \
+                    float(np.abs(tvec[2 * ch + 1] - last[1]).max()) < 1e-4
+                active[ch] = not (still and self._last_err[ch] < 1e-6)
+            if active[ch]:  # remember the target this chain was last solved for
+                self._last_targets[ch] = (np.array(tvec[2 * ch], copy=True), np.array(tvec[2 * ch + 1], copy=True))
         for it in range(c.iterations):
             dq = np.zeros(29)
             err = [0.0] * 5
@@ -241,6 +256,9 @@ class ReferenceIK:
                 err[3 + k] = float(e @ e)
             self.q = self.limits.clip(self.q + np.minimum(np.maximum(dq, -c.max_step), c.max_step))
             self._forward()
+            for ch in range(5):
+                if active[ch]:
+                    self._last_err[ch] = err[ch]
             active = [a and er > 1e-6 for a, er in zip(active, err, strict=True)]  # |e| > 1 mm
             if not any(active):
                 break
