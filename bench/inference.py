@@ -35,15 +35,17 @@ from chip_vla.model.processor_chip_vla import NormStats  # noqa: E402
 TARGET_ONNX_P50_MS = 25.0
 
 
-def _timings(fn, iters: int, warmup: int = 10) -> np.ndarray:
+def _timings(fn, iters: int, warmup: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """Wall and process-CPU milliseconds per call (CPU time is what one dedicated core would take
+    when other processes share the machine; both backends run on the calling thread)."""
     for _ in range(warmup):
         fn()
-    out = np.empty(iters)
+    wall, cpu = np.empty(iters), np.empty(iters)
     for i in range(iters):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        out[i] = (time.perf_counter() - t0) * 1000.0
-    return out
+        wall[i], cpu[i] = (time.perf_counter() - t0) * 1000.0, (time.process_time() - c0) * 1000.0
+    return wall, cpu
 
 
 def main() -> int:
@@ -70,13 +72,15 @@ def main() -> int:
                BATCH_STATE: torch.rand(1, cfg.state_dim, generator=g) * 2 - 1,
                BATCH_INSTRUCTION: cfg.instructions[0]}
         noise = torch.randn(1, cfg.chunk_size, cfg.action_dim, generator=g)
-        t_torch = _timings(lambda: policy.predict_action_chunk(obs, noise=noise), args.iters)
-        t_onnx = _timings(lambda: onnx.predict_action_chunk(obs, noise=noise), args.iters)
+        t_torch, c_torch = _timings(lambda: policy.predict_action_chunk(obs, noise=noise), args.iters)
+        t_onnx, c_onnx = _timings(lambda: onnx.predict_action_chunk(obs, noise=noise), args.iters)
     res = {
         "torch_chunk_ms_p50": round(float(np.percentile(t_torch, 50)), 3),
         "torch_chunk_ms_p99": round(float(np.percentile(t_torch, 99)), 3),
         "onnx_chunk_ms_p50": round(float(np.percentile(t_onnx, 50)), 3),
         "onnx_chunk_ms_p99": round(float(np.percentile(t_onnx, 99)), 3),
+        "torch_chunk_cpu_ms_p50": round(float(np.percentile(c_torch, 50)), 3),
+        "onnx_chunk_cpu_ms_p50": round(float(np.percentile(c_onnx, 50)), 3),
         "torch_over_onnx_p50": round(float(np.percentile(t_torch, 50) / np.percentile(t_onnx, 50)), 3),
         "params_m": round(policy.num_parameters() / 1e6, 3),
         "parity_max_abs_diff": report["max_abs_diff"],
@@ -87,9 +91,10 @@ def main() -> int:
         "iters": args.iters,
         "load_avg_1min": round(os.getloadavg()[0], 2),
     }
-    print(f"{'backend':<8} {'p50 [ms]':>10} {'p99 [ms]':>10}")
-    print(f"{'torch':<8} {res['torch_chunk_ms_p50']:>10.2f} {res['torch_chunk_ms_p99']:>10.2f}")
-    print(f"{'onnx':<8} {res['onnx_chunk_ms_p50']:>10.2f} {res['onnx_chunk_ms_p99']:>10.2f}")
+    print(f"{'backend':<8} {'p50 [ms]':>10} {'p99 [ms]':>10} {'CPU p50 [ms]':>13}")
+    for b in ("torch", "onnx"):
+        print(f"{b:<8} {res[b + '_chunk_ms_p50']:>10.2f} {res[b + '_chunk_ms_p99']:>10.2f} "
+              f"{res[b + '_chunk_cpu_ms_p50']:>13.2f}")
     print(f"params {res['params_m']} M, torch/onnx {res['torch_over_onnx_p50']}x, parity {res['parity_max_abs_diff']:.2e}")
     print(json.dumps(res))
     return 0

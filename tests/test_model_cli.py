@@ -77,3 +77,20 @@ def test_accelerate_launch_one_cpu_process(synthetic_root, tmp_path):
     assert res.returncode == 0, res.stderr[-2000:]
     assert (out / "checkpoints" / "last" / "model.safetensors").is_file()
     assert (out / "checkpoints" / "last" / "rng_rank0.pt").is_file()
+
+
+@pytest.mark.slow
+def test_two_cpu_processes_shard_the_data_and_resume(synthetic_root, tmp_path):
+    """DDP over gloo with torchrun (accelerate picks the ranks up): one RNG file per rank, resume works."""
+    cfg, out = _yaml(tmp_path), tmp_path / "runs" / "ddp"
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "-m", "chip_vla.cli"]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    for steps, extra in (("2", ()), ("4", ("--resume",))):
+        res = subprocess.run([*torchrun, *_finetune_args(synthetic_root, out, cfg, tmp_path / "cache", "--steps", steps,
+                                                         *extra)], capture_output=True, text=True, timeout=600, env=env)
+        assert res.returncode == 0, res.stderr[-2000:]
+        assert len([ln for ln in res.stdout.splitlines() if ln.startswith("{")]) == 1  # rank 0 prints the summary
+    last = out / "checkpoints" / "last"
+    assert last.resolve().name == "step_000004"
+    assert (last / "rng_rank0.pt").is_file() and (last / "rng_rank1.pt").is_file()
+    assert [r["step"] for r in read_csv(out / "train_log.csv")] == [1, 2, 3, 4]

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -69,5 +70,6 @@ def run(args: argparse.Namespace) -> int:
     except ModelError as e:
         print(f"chip-vla finetune: error: {e}", file=sys.stderr)
         return 2
-    print(json.dumps({k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(result).items()}))
+    if int(os.environ.get("RANK", "0")) == 0:  # one summary line under accelerate launch / torchrun
+        print(json.dumps({k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(result).items()}))
     return 0

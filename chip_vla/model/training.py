@@ -255,7 +255,8 @@ def finetune(out: str | Path, data: TrainingData, run_cfg: RunConfig, resume: bo
         opt.step()
         sched.step()
         step += 1
-        loss_v = float(loss.detach())
+        loss_d = loss.detach()
+        loss_v = float(acc.reduce(loss_d, reduction="mean") if acc.num_processes > 1 else loss_d)
         t_now = time.perf_counter()
         window.append((loss_v, t_now - t_prev, t_data - t_prev))
         t_prev = t_now
