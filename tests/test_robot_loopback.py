@@ -14,6 +14,7 @@ pytest.importorskip("cyclonedds")
 from chip_vla.runtime import dds_messages as dm  # noqa: E402
 from chip_vla.runtime.robot_dds import DDSRobot, MotorLimits, RobotConfig, RobotControlLoop  # noqa: E402
 from chip_vla.runtime.sim_robot import SimRobotConfig, start_sim_robot  # noqa: E402
+from chip_vla.runtime.watchdog import WatchdogConfig  # noqa: E402
 
 _BASE = 120 + (os.getpid() % 50) * 2  # DDS domain ids of this test process (two per process)
 
@@ -46,7 +47,9 @@ def test_controller_through_loopback_robot_over_dds(g1):
 
     domain = _BASE
     handle = start_sim_robot(SimRobotConfig(domain_id=domain, assist="hold"), g1)
-    robot = DDSRobot(RobotConfig(domain_id=domain), limits=MotorLimits.from_model(g1)).start()
+    # a generous watchdog: a controller step on a loaded machine must not trip it (this test is about logic)
+    wd = WatchdogConfig(command_timeout_s=0.5, state_timeout_s=0.5)
+    robot = DDSRobot(RobotConfig(domain_id=domain, watchdog=wd), limits=MotorLimits.from_model(g1)).start()
     try:
         loop = RobotControlLoop(robot, ModelBasedController(g1))
         pr = loop.reset(timeout_s=20.0)
@@ -55,23 +58,24 @@ def test_controller_through_loopback_robot_over_dds(g1):
         np.testing.assert_allclose(pr.q, sim.d.qpos[g1.joint_qpos], atol=0.02)
         np.testing.assert_allclose(pr.base_quat, sim.d.qpos[3:7], atol=0.02)
         wait_until(lambda: robot._odom is not None, 5.0, "odometry on rt/sportmodestate")
-        hold = None
-        for _ in range(40):  # a short run of the model-based controller holding the pose
-            pr = robot.proprio()
-            if hold is None:
-                from chip_vla.runtime.types import BaseCommand, ControlInput
+        from chip_vla.runtime.types import BaseCommand, ControlInput
 
-                hold = ControlInput(targets=loop.controller.current_targets(), compliance=np.zeros(2),
-                                    hands=np.zeros(2), base=BaseCommand(height=float(pr.base_pos[2])))
-            loop.step(hold)
-        wait_until(lambda: handle.robot.stats.cmds_applied > 50, 10.0, "commands applied by the sim robot")
+        hold = ControlInput(targets=loop.controller.current_targets(), compliance=np.zeros(2), hands=np.zeros(2),
+                            base=BaseCommand(height=float(pr.base_pos[2])))
+        stiff_seen, recent_kd = 0, []
+        for _ in range(300):  # a short run of the model-based controller holding the pose
+            recent_kd = [np.asarray(loop.step(hold).kd, np.float32)] + recent_kd[:9]
+            applied = handle.robot.last_applied
+            if applied is not None and applied.kp.max() > 10.0:  # the controller's stiffness reached the motors
+                stiff_seen += 1
+                # what the sim applies is one of the controller's recent commands (DDS is a few ms behind)
+                assert any(np.allclose(applied.kd, kd, rtol=1e-6) for kd in recent_kd)
+            if stiff_seen >= 10 and handle.robot.stats.cmds_applied > 50:
+                break
+        assert stiff_seen >= 10, f"only {stiff_seen} controller commands seen by the sim robot"
         st = handle.robot.stats
         assert st.cmds_rejected == {}, st.last_reject  # every LowCmd had a valid CRC and 29 motors
         assert robot.stats.states_rejected == {} and robot.stats.states_ok > 20
-        applied = handle.robot.last_applied
-        assert applied.kp.max() > 10.0  # the controller's stiffness reached the motors (not damping)
-        sent = loop.last_command
-        np.testing.assert_allclose(applied.kd, np.asarray(sent.kd, np.float32), rtol=1e-6)
         assert sim.pelvis_height() > 0.6
         # commands stop: the backend's watchdog damps, and the damping reaches the sim over DDS
         wait_until(lambda: robot.mode == "damping", 5.0, "watchdog damping")
