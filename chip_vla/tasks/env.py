@@ -1,0 +1,265 @@
+"""One task episode in sim: the G1 + compliant controller + a seeded task scene, stepped at 20 Hz.
+
+:meth:`TaskEnv.step` takes one 35-float action (DESIGN.md) — the policy/dataset rate, 20 Hz — and
+runs ``substeps`` = 5 control periods of the 100 Hz loop, interpolating the 3-point targets
+linearly (positions and rot6d, re-orthonormalised) from the previous action to this one; the
+compliance, closure and base commands apply from the first period. After every control period the
+grasp model, the ink eraser, the per-hand contact forces and the evaluator are updated.
+
+Observation (``observation.state``, 58 floats): joint positions (29), measured 3-point poses in the
+root frame (27), grasp state per hand (2: 1 while the weld holds an object, or for the box while
+the hand presses it with more than 1 N). With ``render=True`` the stereo pair is rendered too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from chip_vla import layout
+from chip_vla.constants import FPS
+from chip_vla.runtime.controller import ControllerConfig, ImpedanceConfig
+from chip_vla.runtime.g1 import G1ModelConfig, build_model
+from chip_vla.runtime.loop import SimControlLoop
+from chip_vla.runtime.sim import BaseAssistConfig, SimulationError
+from chip_vla.runtime.types import CommandError, ControlInput, ThreePoint
+from chip_vla.tasks import props
+from chip_vla.tasks.errors import PolicyError
+from chip_vla.tasks.grasp import GraspModel
+from chip_vla.tasks.scenes import TaskScene, make_scene
+from chip_vla.tasks.spec import TaskSpec
+from chip_vla.tasks.success import Evaluator, TaskState, Verdict
+from chip_vla.tasks.visibility import classify_cells
+
+BOX_GRASP_FORCE_N = 1.0  # hand-on-box normal force that counts as "holding" in the state
+
+
+@dataclass
+class Observation:
+    state: np.ndarray  # (58,)
+    time_s: float
+    instruction: str
+    images: dict[str, np.ndarray] = field(default_factory=dict)  # camera -> (H, W, 3) uint8
+
+
+@dataclass
+class StepResult:
+    obs: Observation
+    reward: float  # task progress in [0, 1]
+    done: bool
+    success: bool
+    failure_mode: str | None
+    reason: str | None = None
+
+
+class TaskEnv:
+    """A task in sim. ``reset(seed)`` builds the seeded scene (a fresh model per episode)."""
+
+    def __init__(self, spec: TaskSpec, model_config: G1ModelConfig | None = None, render: bool = False):
+        self.spec = spec
+        self.model_config = model_config or G1ModelConfig()
+        self.render = render
+        self.substeps = int(round(100 / FPS))
+        self.renderer = None
+        self.scene: TaskScene | None = None
+
+    # ------------------------------------------------------------------ build / reset
+    def reset(self, seed: int) -> Observation:
+        spec = self.spec
+        self.scene = make_scene(spec, seed)
+        self.g1 = build_model(self.model_config, self.scene)
+        imp = ImpedanceConfig(unidirectional=spec.controller.unidirectional, axis=spec.controller.axis)
+        self.loop = SimControlLoop(self.g1, assist=BaseAssistConfig(mode=spec.base_assist,
+                                                                           timeconst=spec.base_assist_timeconst_s),  # type: ignore[arg-type]
+                                   controller_config=ControllerConfig(impedance=imp))
+        self.loop.reset(self.scene.initial_qpos(self.g1))
+        self.sim = self.loop.sim
+        self.m, self.d = self.sim.m, self.sim.d
+        m = self.m
+        self.hand_bodies = tuple(self.g1.body(props.hand_body(s)) for s in ("left", "right"))
+        self.hand_link_bodies = [{self.g1.body(f"{s}_{lk}") for lk in props.HAND_LINKS} for s in ("left", "right")]
+        hand_geoms = tuple([props.geom_id(m, n) for n in props.hand_geoms(s)] for s in ("left", "right"))
+        self.grasp = GraspModel(m, self.d, spec.grasp, self.scene.graspables(self.g1), self.hand_bodies,
+                                hand_geoms)  # type: ignore[arg-type]
+        for hand, name in self.scene.in_hand_at_reset():
+            self.grasp.attach(hand, name)
+        mujoco.mj_forward(m, self.d)
+        ink_thr = getattr(getattr(spec, "scene", None), "ink", None)
+        self.ink = self.scene.ink_board(self.g1, self.d, ink_thr.force_threshold_n) if ink_thr else None
+        self.evaluator = Evaluator(spec.kind, spec.time_limit_s, getattr(spec, "success", None))
+        self._box = self.g1.body("box") if spec.kind == "box_lift" else -1
+        self._geoms = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)
+                       for n in ("box_geom", "table_geom", "floor", "wiper_pad", "wiper_handle")}
+        self._robot_bodies = set(range(1, self.g1.body("base_assist_anchor")))
+        self.contact_peak = np.zeros(2)
+        self.contact_sum = np.zeros(2)
+        self.contact_steps = np.zeros(2, int)
+        self.last_contact = np.zeros(2)
+        self.steps = 0
+        self.control_steps = 0
+        self._prev: ControlInput | None = None
+        self.last_verdict = Verdict(False, False, None, 0.0)
+        if self.render and self.renderer is None:
+            from chip_vla.runtime.render import StereoRenderer
+
+            self.renderer = StereoRenderer(self.g1)
+        elif self.renderer is not None:
+            self._rebind_renderer()
+        return self.observation()
+
+    def _rebind_renderer(self) -> None:
+        from chip_vla.runtime.render import StereoRenderer
+
+        self.renderer.close()
+        self.renderer = StereoRenderer(self.g1)
+
+    def close(self) -> None:
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None
+
+    # ------------------------------------------------------------------ observation
+    @property
+    def time_s(self) -> float:
+        return float(self.d.time)
+
+    def grasp_state(self) -> np.ndarray:
+        g = self.grasp.grasp_vector()
+        if self._box >= 0:
+            g = np.maximum(g, (self.last_contact > BOX_GRASP_FORCE_N).astype(float))
+        return g
+
+    def observation(self) -> Observation:
+        pr = self.sim.proprio()
+        state = np.concatenate([pr.q, self.sim.three_point_vector(), self.grasp_state()])
+        imgs = {}
+        if self.render:
+            left, right = self.renderer.stereo(self.d)
+            imgs = {"left": left, "right": right}
+        return Observation(state=state, time_s=self.time_s, instruction=self.spec.instruction, images=imgs)
+
+    # ------------------------------------------------------------------ contacts
+    def _contacts(self) -> dict:
+        """Per-hand normal contact force [N] (hand links + the object the hand welds) and box/wiper flags."""
+        m, d = self.m, self.d
+        f6 = np.zeros(6)
+        hand_f = np.zeros(2)
+        held_bodies = [self.grasp.objects[h].body if h else -1 for h in self.grasp.state.held]
+        g = self._geoms
+        flags = {"box_table": False, "box_floor": False, "box_hand": False, "wiper_floor": False}
+        for i in range(d.ncon):
+            c = d.contact[i]
+            g1, g2 = int(c.geom1), int(c.geom2)
+            b1, b2 = int(m.geom_bodyid[g1]), int(m.geom_bodyid[g2])
+            mujoco.mj_contactForce(m, d, i, f6)
+            fn = abs(f6[0])
+            for k in (0, 1):
+                links = self.hand_link_bodies[k]
+                if b1 in links or b2 in links or b1 == held_bodies[k] or b2 == held_bodies[k]:
+                    hand_f[k] += fn
+            pair = {g1, g2}
+            if g["box_geom"] in pair:
+                flags["box_table"] |= g["table_geom"] in pair
+                flags["box_floor"] |= g["floor"] in pair
+                flags["box_hand"] |= bool({b1, b2} & (self.hand_link_bodies[0] | self.hand_link_bodies[1]))
+            if g["floor"] in pair and (g["wiper_pad"] in pair or g["wiper_handle"] in pair):
+                flags["wiper_floor"] = True
+        flags["hand_f"] = hand_f
+        return flags
+
+    def task_state(self, flags: dict | None = None) -> TaskState:
+        d = self.d
+        flags = flags if flags is not None else self._contacts()
+        R = d.xmat[self.g1.root_body].reshape(3, 3)
+        kw = {}
+        if self._box >= 0:
+            L = self.scene.layout
+            half = np.array(L.box_size) / 2
+            Rb = d.xmat[self._box].reshape(3, 3)
+            corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+            bottom = float(np.min(d.xpos[self._box][2] + corners @ Rb.T[:, 2]))
+            kw = dict(box_pos=tuple(d.xpos[self._box]), box_speed_mps=float(np.linalg.norm(d.cvel[self._box][3:])),
+                      box_bottom_z=bottom, box_on_table=flags["box_table"], box_on_floor=flags["box_floor"],
+                      box_hand_contact=flags["box_hand"], table_top_z=L.table_height, table_center=L.table_center,
+                      table_half=L.table_half, stand_top_z=L.stand_height)
+        ink = self.ink
+        return TaskState(time_s=self.time_s, pelvis_height_m=self.sim.pelvis_height(), pelvis_up_z=float(R[2, 2]),
+                         held=tuple(self.grasp.state.held), ink_total=ink.n_cells if ink else 0,
+                         ink_left=ink.n_left if ink else 0, wiper_on_floor=flags["wiper_floor"], **kw)
+
+    # ------------------------------------------------------------------ step
+    def _decode(self, action: np.ndarray) -> ControlInput:
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (layout.ACTION_DIM,):
+            raise PolicyError(f"step {self.steps}: action has {a.size} floats, expected {layout.ACTION_DIM}")
+        try:
+            return ControlInput.from_action(a)
+        except CommandError as e:
+            raise PolicyError(f"step {self.steps}: {e}") from e
+
+    def step(self, action: np.ndarray) -> StepResult:
+        """One 20 Hz action (see module doc). Bad actions and divergence end the episode as failures."""
+        try:
+            cmd = self._decode(action)
+        except PolicyError as e:
+            bad_nan = not np.all(np.isfinite(np.asarray(action, dtype=np.float64).reshape(-1)))
+            return self._end("nan" if bad_nan else "bad_action", str(e))
+        prev = self._prev or cmd
+        v0, v1 = prev.targets.to_vector(), cmd.targets.to_vector()
+        verdict = self.last_verdict
+        try:
+            for i in range(1, self.substeps + 1):
+                s = i / self.substeps
+                tgt = ThreePoint.from_vector((1 - s) * v0 + s * v1) if s < 1 else cmd.targets
+                self.loop.step(ControlInput(tgt, cmd.compliance, cmd.hands, cmd.base))
+                self.control_steps += 1
+                self.grasp.update(cmd.hands)
+                if self.ink is not None:
+                    self.ink.update()
+                flags = self._contacts()
+                hf = flags["hand_f"]
+                self.last_contact = hf
+                self.contact_peak = np.maximum(self.contact_peak, hf)
+                touching = hf > 0.1
+                self.contact_sum += np.where(touching, hf, 0.0)
+                self.contact_steps += touching
+                verdict = self.evaluator.update(self.task_state(flags))
+                if verdict.done:
+                    break
+        except SimulationError as e:
+            return self._end("nan", str(e))
+        self._prev = cmd
+        self.steps += 1
+        self.last_verdict = verdict
+        mode = verdict.failure_mode
+        if verdict.done and not verdict.success and mode is None:
+            mode = self.timeout_mode()
+        return StepResult(self.observation(), verdict.progress, verdict.done, verdict.success, mode)
+
+    def _end(self, mode: str, reason: str) -> StepResult:
+        self.steps += 1
+        v = self.last_verdict
+        return StepResult(Observation(np.zeros(layout.STATE_DIM), self.time_s, self.spec.instruction), v.progress,
+                          True, False, mode, reason)
+
+    def timeout_mode(self) -> str:
+        vis = None
+        if self.ink is not None and self.ink.n_left > 0:
+            cam = self.model_config.cameras
+            occluders = self._robot_bodies | {o.body for o in self.grasp.objects.values() if o.name == "wiper"}
+            vis = classify_cells(self.m, self.d, self.ink.cell_positions_w(), ("left", "right"),
+                                 cam.width / cam.height, occluders)
+            self.ink_visibility = vis
+        return self.evaluator.timeout_mode(self.task_state(), vis)
+
+    def mean_contact(self) -> np.ndarray:
+        return np.where(self.contact_steps > 0, self.contact_sum / np.maximum(self.contact_steps, 1), 0.0)
+
+    @property
+    def assists(self) -> dict:
+        """The sim shortcuts of this task (reported in eval output)."""
+        return {"base_assist": self.spec.base_assist, "base_assist_timeconst_s": self.spec.base_assist_timeconst_s,
+                "grasp_assist": self.spec.grasp.assist,
+                "grasp_break_force_n": self.spec.grasp.break_force_n}
