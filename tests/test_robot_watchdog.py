@@ -234,3 +234,21 @@ def test_watchdog_unit():
     assert wd.check() is None and not wd.armed
     with pytest.raises(ValueError, match="command_timeout_s"):
         WatchdogConfig(command_timeout_s=0.0)
+
+
+def test_signal_triggers_estop():
+    import os
+    import signal
+
+    from chip_vla.runtime.robot_dds import estop_on_signals
+
+    robot, tr, clock = make_robot()
+    previous = estop_on_signals(robot, (signal.SIGUSR1,))
+    try:
+        run_ticks(robot, tr, clock, Q0, 0.01, apply=hold_cmd(Q0))
+        os.kill(os.getpid(), signal.SIGUSR1)
+        run_ticks(robot, tr, clock, Q0, DT, apply=hold_cmd(Q0))
+        assert robot.mode == "estop" and robot.estop_latch.reason == "signal SIGUSR1"
+        np.testing.assert_allclose(sent(tr)["motor_cmd"]["kp"][:29], 0.0)  # still publishing: damping
+    finally:
+        signal.signal(signal.SIGUSR1, previous[signal.SIGUSR1])

@@ -521,3 +521,19 @@ class RobotControlLoop:
                 self.late_steps += 1
                 self._next_t = time.monotonic()
         return mc
+
+
+def estop_on_signals(robot: DDSRobot, signals: tuple[int, ...] | None = None) -> dict[int, object]:
+    """Make the given signals (default SIGINT, SIGTERM) trigger the robot's e-stop instead of killing the process.
+
+    The publisher thread keeps sending damping after the signal, which is what the motors need; the
+    caller decides when to stop the process. Returns the previous handlers (for ``signal.signal``).
+    Call from the main thread.
+    """
+    import signal
+
+    signals = signals or (signal.SIGINT, signal.SIGTERM)
+    previous = {}
+    for sig in signals:
+        previous[sig] = signal.signal(sig, lambda s, _f: robot.estop(f"signal {signal.Signals(s).name}"))
+    return previous
