@@ -10,6 +10,7 @@ Prints a table, then ends with ONE JSON line (the last line of stdout):
   from :class:`~chip_vla.runtime.robot_dds.DDSRobot`'s 500 Hz publisher (target 500 +- 5 %), while
   this process also feeds it commands at 100 Hz; the receiving process publishes ``rt/lowstate`` at
   500 Hz (a minimal loopback robot, no physics).
+  ``--controller`` feeds it from the model-based controller (100 Hz, same process) instead.
 * ``watchdog_latency_ms``: the commands stop (the next 100 Hz command is due and does not come);
   time until the receiving process sees the first damping ``LowCmd`` (kp = 0), worst of ``--trials``
   (default timeout 100 ms: target <= 100). ``watchdog_latency_from_last_cmd_ms`` counts from the last
@@ -110,25 +111,42 @@ def receiver(domain: int, seconds: float) -> None:
     print(json.dumps(arrivals), flush=True)
 
 
-def dds_bench(seconds: float, trials: int) -> dict:
-    from chip_vla.runtime.robot_dds import DDSRobot, RobotConfig
-    from chip_vla.runtime.types import MotorCommand
+def dds_bench(seconds: float, trials: int, controller: bool = False) -> dict:
+    from chip_vla.runtime.robot_dds import DDSRobot, RobotConfig, RobotControlLoop
+    from chip_vla.runtime.types import BaseCommand, ControlInput, MotorCommand
 
     domain = 200 + os.getpid() % 30
-    total = 2.0 + seconds + trials * 0.6 + 2.0
+    total = 2.0 + seconds + trials * 0.6 + 2.0 + (40.0 if controller else 0.0)
     proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--_receiver", str(domain), str(total)],
                             cwd=REPO, stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "ready"
+    g1 = None
+    if controller:  # build the model before the publisher starts (compiling it holds the GIL for seconds)
+        from chip_vla.runtime.g1 import build_model
+
+        g1 = build_model()
     robot = DDSRobot(RobotConfig(domain_id=domain)).start()
     pr = robot.wait_for_state(30.0)
     cmd = MotorCommand(pr.q.copy(), np.zeros(29), np.full(29, 20.0), np.full(29, 1.0), np.zeros(29))
 
+    loop = hold = None
+    if controller:  # the model-based controller in this process at 100 Hz (GIL contention with the publisher)
+        from chip_vla.runtime.controller import ModelBasedController
+
+        loop = RobotControlLoop(robot, ModelBasedController(g1))
+        pr = loop.reset()
+        hold = ControlInput(targets=loop.controller.current_targets(), compliance=np.zeros(2), hands=np.zeros(2),
+                            base=BaseCommand(height=0.76))
+
     def feed(duration: float) -> float:
         t_end, last = time.monotonic() + duration, 0.0
         while time.monotonic() < t_end:
-            robot.apply(cmd)
-            last = time.monotonic()
-            time.sleep(0.01)
+            if loop is not None:
+                loop.step(hold)  # paced to 100 Hz
+            else:
+                robot.apply(cmd)
+                time.sleep(0.01)
+            last = robot.watchdog.last_command_t  # when the newest command reached the backend (monotonic)
         return last
 
     feed(1.0)  # discovery settles
@@ -158,7 +176,7 @@ def dds_bench(seconds: float, trials: int) -> dict:
     return {"dds_cmd_rate_hz": rate, "dds_publisher_tick_hz": publisher_hz, "bad_crc_received": int((kp < 0).sum()),
             "watchdog_latency_ms": max(lat_stop) if lat_stop else float("nan"),
             "watchdog_latency_from_last_cmd_ms": max(lat_last) if lat_last else float("nan"),
-            "watchdog_trials": len(lat_stop), "publisher_late_ticks": robot.stats.overruns,
+            "watchdog_trials": len(lat_stop), "watchdog_latency_ms_each": [round(x, 1) for x in lat_stop], "publisher_late_ticks": robot.stats.overruns,
             "publisher_lost_ticks": robot.stats.lost_ticks}
 
 
@@ -168,6 +186,8 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--trials", type=int, default=5)
     ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--controller", action="store_true",
+                    help="feed rt/lowcmd from the model-based controller (100 Hz, same process) instead of a constant")
     ap.add_argument("--_receiver", nargs=2, metavar=("DOMAIN", "SECONDS"), help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a._receiver:
@@ -182,7 +202,8 @@ def main() -> int:
         rt = roundtrip(["--checkpoint", a.checkpoint], max(20, a.requests // 10))
         res["server_roundtrip_model_ms_p50"] = float(np.percentile(rt, 50))
         res["server_roundtrip_model_ms_p99"] = float(np.percentile(rt, 99))
-    res.update(dds_bench(a.seconds, a.trials))
+    res.update(dds_bench(a.seconds, a.trials, a.controller))
+    res["dds_fed_by"] = "model-based controller, 100 Hz" if a.controller else "constant command, 100 Hz"
     res["loadavg_1m_start"], res["loadavg_1m_end"] = round(load0[0], 2), round(os.getloadavg()[0], 2)
     res["cpus"] = os.cpu_count()
     print(f"{'figure':40s} {'value':>12s}  target")
