@@ -23,6 +23,9 @@ commands instead of publishing them (it still reads ``rt/lowstate`` when a robot
 
 Python's GIL hands over between threads every 5 ms by default, which would starve a 500 Hz thread
 next to a busy controller; ``gil_switch_interval_s`` (0.5 ms) lowers it for the process.
+
+Limits and the command evaluation are in :mod:`chip_vla.runtime.motor_limits`, the transports (DDS,
+in-memory, dry run) in :mod:`chip_vla.runtime.robot_transport`; both are re-exported here.
 """
 
 from __future__ import annotations
@@ -33,57 +36,31 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol, TextIO
 
 import numpy as np
 
-from chip_vla.layout import JOINT_NAMES, NUM_JOINTS
+from chip_vla.layout import NUM_JOINTS
 from chip_vla.runtime import dds_messages as dm
+from chip_vla.runtime.motor_limits import G1_EFFORT, G1_JOINT_RANGE, Evaluated, MotorLimits, evaluate_command
+from chip_vla.runtime.robot_transport import (
+    DdsTransport,
+    DryRunTransport,
+    LowLevelTransport,
+    MemoryTransport,
+    TransportError,
+)
 from chip_vla.runtime.types import ControlInput, MotorCommand, Proprio
 from chip_vla.runtime.watchdog import Clock, EStop, Watchdog, WatchdogConfig
 
-# Joint range [rad] and motor effort limit [N m] of the G1 29-DoF (mjlab's MJCF and actuator constants,
-# JOINT_NAMES order); tests/test_robot_loopback.py checks them against the compiled model.
-G1_JOINT_RANGE: tuple[tuple[float, float], ...] = (
-    (-2.5307, 2.8798), (-0.5236, 2.9671), (-2.7576, 2.7576), (-0.087267, 2.8798), (-0.87267, 0.5236),
-    (-0.2618, 0.2618),
-    (-2.5307, 2.8798), (-2.9671, 0.5236), (-2.7576, 2.7576), (-0.087267, 2.8798), (-0.87267, 0.5236),
-    (-0.2618, 0.2618),
-    (-2.618, 2.618), (-0.52, 0.52), (-0.52, 0.52),
-    (-3.0892, 2.6704), (-1.5882, 2.2515), (-2.618, 2.618), (-1.0472, 2.0944), (-1.97222, 1.97222),
-    (-1.61443, 1.61443), (-1.61443, 1.61443),
-    (-3.0892, 2.6704), (-2.2515, 1.5882), (-2.618, 2.618), (-1.0472, 2.0944), (-1.97222, 1.97222),
-    (-1.61443, 1.61443), (-1.61443, 1.61443),
-)
-G1_EFFORT: tuple[float, ...] = (88, 139, 88, 139, 50, 50, 88, 139, 88, 139, 50, 50, 88, 50, 50,
-                                25, 25, 25, 25, 25, 5, 5, 25, 25, 25, 25, 25, 5, 5)
+__all__ = ["DDSRobot", "DdsTransport", "DryRunTransport", "Evaluated", "G1_EFFORT", "G1_JOINT_RANGE",
+           "LowLevelTransport", "MemoryTransport", "MotorLimits", "RobotConfig", "RobotControlLoop", "RobotError",
+           "RobotStats", "TransportError", "estop_on_signals", "evaluate_command", "proprio_from_lowstate"]
 
 RobotMode = str  # 'no_state' | 'waiting' | 'active' | 'damping' | 'estop'
 
 
 class RobotError(RuntimeError):
     """The robot backend cannot do what was asked (no state in time, bad command shape, ...)."""
-
-
-@dataclass(frozen=True)
-class MotorLimits:
-    """Per-joint limits the backend enforces (JOINT_NAMES order)."""
-
-    q_min: np.ndarray  # (29,) [rad]
-    q_max: np.ndarray  # (29,) [rad]
-    effort: np.ndarray  # (29,) [N m]
-
-    @classmethod
-    def g1(cls) -> MotorLimits:
-        r = np.array(G1_JOINT_RANGE, float)
-        return cls(r[:, 0], r[:, 1], np.array(G1_EFFORT, float))
-
-    @classmethod
-    def from_model(cls, g1) -> MotorLimits:
-        """From a compiled :class:`chip_vla.runtime.g1.G1Model` (joint ranges and motor effort limits)."""
-        m = g1.model
-        r = np.array([m.jnt_range[m.joint(j).id] for j in JOINT_NAMES], float)
-        return cls(r[:, 0], r[:, 1], np.array([s.effort_limit for s in g1.motors], float))
 
 
 @dataclass(frozen=True)
@@ -122,42 +99,6 @@ class RobotConfig:
             raise ValueError(f"RobotConfig.print_every must be >= 1, got {self.print_every}")
 
 
-# ----------------------------------------------------------------------------- command evaluation
-@dataclass
-class Evaluated:
-    """One tick's motor targets (29 each) and what the clamps did."""
-
-    q: np.ndarray
-    dq: np.ndarray
-    kp: np.ndarray
-    kd: np.ndarray
-    tau: np.ndarray
-    q_clamped: np.ndarray  # (29,) bool
-    torque_clamped: np.ndarray  # (29,) bool
-
-
-def evaluate_command(cmd: MotorCommand, q: np.ndarray, dq: np.ndarray, limits: MotorLimits,
-                     joint_margin: float = 0.0, torque_fraction: float = 1.0) -> Evaluated:
-    """Motor targets for the current state ``q, dq``: coupling as feed-forward torque, then the clamps.
-
-    tau_ff = tau + sum_blocks [C (q_des - q) + E (dq_des - dq)] over each block's joints; q_des is clipped
-    to [q_min + margin, q_max - margin]; then tau_ff is shifted so that the predicted motor torque
-    kp (q_des - q) + kd (dq_des - dq) + tau_ff lies within +-torque_fraction * effort.
-    """
-    tau = np.array(cmd.tau, float)
-    if cmd.coupling:
-        for idx, C, E in cmd.coupling:
-            idx = np.asarray(idx)
-            tau[idx] += C @ (cmd.q[idx] - q[idx]) + E @ (cmd.dq[idx] - dq[idx])
-    lo, hi = limits.q_min + joint_margin, limits.q_max - joint_margin
-    q_des = np.minimum(np.maximum(cmd.q, lo), hi)
-    pred = cmd.kp * (q_des - q) + cmd.kd * (cmd.dq - dq) + tau
-    lim = torque_fraction * limits.effort
-    excess = pred - np.minimum(np.maximum(pred, -lim), lim)
-    return Evaluated(q_des, np.array(cmd.dq, float), np.array(cmd.kp, float), np.array(cmd.kd, float),
-                     tau - excess, q_des != cmd.q, excess != 0)
-
-
 def _check_command(cmd: MotorCommand) -> None:
     for name in ("q", "dq", "kp", "kd", "tau"):
         v = np.asarray(getattr(cmd, name))
@@ -167,91 +108,6 @@ def _check_command(cmd: MotorCommand) -> None:
             raise RobotError(f"MotorCommand.{name} contains NaN/inf")
     if np.any(np.asarray(cmd.kp) < 0) or np.any(np.asarray(cmd.kd) < 0):
         raise RobotError("MotorCommand kp/kd must be >= 0")
-
-
-# ----------------------------------------------------------------------------- transports
-class LowLevelTransport(Protocol):
-    def write_cmd(self, data: bytes) -> None: ...
-
-    def poll_state(self) -> list[bytes]: ...
-
-    def poll_odom(self) -> list[bytes]: ...
-
-
-class DdsTransport:
-    """``rt/lowcmd`` writer + ``rt/lowstate`` (+ odometry) readers on one DDS domain."""
-
-    def __init__(self, cfg: RobotConfig, publish: bool = True) -> None:
-        from unitree_sdk2py.idl.unitree_go.msg.dds_ import SportModeState_
-        from unitree_sdk2py.idl.unitree_hg.msg.dds_ import LowCmd_, LowState_
-
-        from chip_vla.runtime.dds_io import DdsDomain
-
-        self.dds = DdsDomain(cfg.domain_id, cfg.interface)
-        self._cmd = self.dds.writer(cfg.lowcmd_topic, LowCmd_) if publish else None
-        self._state = self.dds.reader(cfg.lowstate_topic, LowState_, depth=16)
-        self._odom = self.dds.reader(cfg.odom_topic, SportModeState_) if cfg.odom_topic else None
-
-    def write_cmd(self, data: bytes) -> None:
-        if self._cmd is None:
-            raise RobotError("this DDS transport is read-only (dry run)")
-        self._cmd.write(data)
-
-    def poll_state(self) -> list[bytes]:
-        return self._state.take()
-
-    def poll_odom(self) -> list[bytes]:
-        return self._odom.take() if self._odom is not None else []
-
-
-class MemoryTransport:
-    """In-process transport for tests and dry runs: states are pushed in, commands collected."""
-
-    def __init__(self, keep: int = 1000) -> None:
-        self.states: list[bytes] = []
-        self.odom: list[bytes] = []
-        self.written: deque[bytes] = deque(maxlen=keep)
-
-    def push_state(self, data: bytes) -> None:
-        self.states.append(data)
-
-    def write_cmd(self, data: bytes) -> None:
-        self.written.append(data)
-
-    def poll_state(self) -> list[bytes]:
-        out, self.states = self.states, []
-        return out
-
-    def poll_odom(self) -> list[bytes]:
-        out, self.odom = self.odom, []
-        return out
-
-
-class DryRunTransport:
-    """Prints what would be published (every ``print_every``-th command); reads state from ``inner``."""
-
-    def __init__(self, inner: LowLevelTransport | None, print_every: int = 50, out: TextIO | None = None) -> None:
-        self.inner = inner
-        self.print_every = print_every
-        self.out = out or sys.stdout
-        self.count = 0
-
-    def write_cmd(self, data: bytes) -> None:
-        self.count += 1
-        if (self.count - 1) % self.print_every:
-            return
-        rec = dm.lowcmd_from_wire(data)
-        m = rec["motor_cmd"][: dm.NUM_BODY_MOTORS]
-        print(f"[dry-run] lowcmd #{self.count} crc={int(rec['crc']):#010x} mode_machine={int(rec['mode_machine'])} "
-              f"enabled={int(np.count_nonzero(m['mode']))} kp=[{m['kp'].min():.1f},{m['kp'].max():.1f}] "
-              f"kd=[{m['kd'].min():.2f},{m['kd'].max():.2f}] |tau_ff|max={np.abs(m['tau']).max():.2f} "
-              f"q[0:3]={np.round(m['q'][:3], 3).tolist()}", file=self.out, flush=True)
-
-    def poll_state(self) -> list[bytes]:
-        return self.inner.poll_state() if self.inner is not None else []
-
-    def poll_odom(self) -> list[bytes]:
-        return self.inner.poll_odom() if self.inner is not None else []
 
 
 # ----------------------------------------------------------------------------- the robot
