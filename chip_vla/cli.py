@@ -32,6 +32,9 @@ COMMANDS: dict[str, str] = {
     # runtime
     "eval": "chip_vla.runtime.cli_eval",
     "rollout": "chip_vla.runtime.cli_rollout",
+    # robot / servers
+    "sim-robot": "chip_vla.runtime.cli_sim_robot",
+    "serve": "chip_vla.runtime.cli_serve",
 }
 
 _HELP_FALLBACK = "(not available in this build)"
