@@ -19,7 +19,6 @@ import sys
 # name -> module path. Keep sorted by pipeline stage.
 COMMANDS: dict[str, str] = {
     "demo": "chip_vla.runtime.cli_demo",
-    "sim-check": "chip_vla.runtime.cli_sim_check",
     # data
     "collect": "chip_vla.data.cli_collect",
     "ingest": "chip_vla.data.cli_ingest",
