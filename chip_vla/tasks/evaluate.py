@@ -1,0 +1,199 @@
+"""Evaluation: seeded trials of a policy on a task, in parallel worker processes (one sim each).
+
+Trial ``i`` uses seed ``seed + i``: the task layout, masses and start pose, and the expert's
+variation all derive from it, and each trial builds a fresh model, so a trial's result does not
+depend on which worker ran it or what ran before (``workers=2`` gives the results of
+``workers=1``). A policy that raises, or returns a wrong-length or NaN action, fails its trial with
+the reason (``failure_mode`` ``policy_error`` / ``bad_action`` / ``nan``); the evaluation goes on.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import traceback
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from chip_vla.constants import FPS
+from chip_vla.tasks.policy import PolicySpec, make_policy
+from chip_vla.tasks.results import Aggregated, EpisodeResult, EvalInfo
+from chip_vla.tasks.spec import TaskSpec
+
+VIDEO_FPS = 10.0  # frames per second of simulated time in the per-trial mp4
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    task: TaskSpec
+    policy: PolicySpec
+    seed: int
+    episode_ix: int
+    video_path: str | None = None
+    render: bool = False  # render the stereo pair each step even if the policy does not need it
+    progress: bool = False
+    time_limit_s: float | None = None  # override (tests: short episodes)
+
+
+def run_trial(cfg: TrialConfig) -> EpisodeResult:
+    """One episode; never raises for policy or sim failures (they become the failure mode)."""
+    import dataclasses
+
+    from chip_vla.tasks.env import TaskEnv
+
+    t0 = time.perf_counter()
+    task = cfg.task if cfg.time_limit_s is None else dataclasses.replace(cfg.task, time_limit_s=cfg.time_limit_s)
+    policy = make_policy(cfg.policy, task)
+    env = TaskEnv(task, render=bool(policy.needs_images or cfg.render))
+    obs = env.reset(cfg.seed)
+    policy.reset(env, cfg.seed)
+    writer, renderer = _video(cfg, env)
+    bar = _bar(cfg, task)
+    rewards: list[float] = []
+    mode, reason, success = None, None, False
+    assist_s = 0.0
+    try:
+        while True:
+            try:
+                action = policy.select_action(obs)
+            except Exception as e:  # noqa: BLE001 - a policy bug fails the trial, not the evaluation
+                mode, reason = "policy_error", f"step {env.steps}: {type(e).__name__}: {e}"
+                break
+            res = env.step(action)
+            rewards.append(res.reward)
+            assist_s += env.substeps * env.loop.control_dt * float(env.sim.assist_active)
+            obs = res.obs
+            if writer is not None and env.steps % max(1, int(round(FPS / VIDEO_FPS))) == 0:
+                _write_frame(writer, renderer, env, policy, action)
+            if bar is not None and env.steps % FPS == 0:
+                bar.n = min(env.time_s, task.time_limit_s)
+                bar.set_postfix_str(f"progress {res.reward:.2f}")
+            if res.done:
+                success, mode, reason = res.success, res.failure_mode, res.reason
+                break
+    finally:
+        if writer is not None:
+            writer.close()
+        if renderer is not None:
+            renderer.close()
+        if bar is not None:
+            bar.close()
+        env.close()
+    ink = env.ink
+    return EpisodeResult(
+        episode_ix=cfg.episode_ix, seed=cfg.seed, success=bool(success), sum_reward=float(np.sum(rewards)),
+        max_reward=float(np.max(rewards)) if rewards else 0.0, time_s=round(env.time_s, 4),
+        failure_mode=None if success else mode, reason=reason,
+        peak_contact_force_n=tuple(float(v) for v in env.contact_peak),  # type: ignore[arg-type]
+        mean_contact_force_n=tuple(float(v) for v in env.mean_contact()),  # type: ignore[arg-type]
+        ink_total=ink.n_cells if ink else 0, ink_left=ink.n_left if ink else 0,
+        ink_visibility=asdict(env.ink_visibility) if getattr(env, "ink_visibility", None) else None,
+        grasp_events=tuple(asdict(e) for e in env.grasp.state.events), base_assist_active_s=round(assist_s, 3),
+        layout=_plain(env.scene.layout_dict()), wall_s=round(time.perf_counter() - t0, 3), video=cfg.video_path)
+
+
+def _plain(d: dict) -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, (tuple, list)) and v and isinstance(v[0], (tuple, list)):
+            out[k] = f"{len(v)} items"
+        else:
+            out[k] = v
+    return out
+
+
+def _bar(cfg: TrialConfig, task: TaskSpec):
+    if not cfg.progress:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=task.time_limit_s, desc=f"{task.id} ep {cfg.episode_ix} seed {cfg.seed}", unit="sim-s",
+                leave=False, position=1 + cfg.episode_ix % max(1, int(os.environ.get("CHIP_VLA_EVAL_WORKERS", "1"))),
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} {unit} {postfix}")
+
+
+def _video(cfg: TrialConfig, env):
+    if not cfg.video_path:
+        return None, None
+    from chip_vla.runtime.render import Mp4Writer, StereoRenderer
+
+    return Mp4Writer(cfg.video_path, fps=VIDEO_FPS), StereoRenderer(env.g1)
+
+
+def _write_frame(writer, renderer, env, policy, action) -> None:
+    from chip_vla.runtime.render import compose_frame
+
+    left, right = renderer.stereo(env.d)
+    a = np.asarray(action, float).reshape(-1)
+    comp = f"1/k L {a[27]:.3f} R {a[28]:.3f}" if a.size == 35 else ""
+    phase = getattr(policy, "phase", "")
+    caption = f"{env.spec.id}  t={env.time_s:5.1f}s  {phase}\n{comp}  F L {env.last_contact[0]:.1f} R {env.last_contact[1]:.1f} N"
+    writer.write(compose_frame(renderer.scene(env.d), left, right, caption))
+
+
+def _trial_safe(cfg: TrialConfig) -> EpisodeResult:
+    try:
+        return run_trial(cfg)
+    except Exception as e:  # noqa: BLE001 - a crash (scene build, renderer) fails this trial only
+        return EpisodeResult(episode_ix=cfg.episode_ix, seed=cfg.seed, success=False, sum_reward=0.0, max_reward=0.0,
+                             time_s=0.0, failure_mode="error", reason=f"{type(e).__name__}: {e}\n"
+                             f"{traceback.format_exc(limit=4)}", peak_contact_force_n=(0.0, 0.0),
+                             mean_contact_force_n=(0.0, 0.0))
+
+
+def run_eval(task: TaskSpec, policy: PolicySpec, trials: int = 20, seed: int = 0, workers: int = 1,
+             out_dir: str | Path | None = None, video: bool = False, progress: bool = False,
+             time_limit_s: float | None = None, plot: bool = True) -> EvalInfo:
+    """Run ``trials`` seeded episodes; writes ``eval_info.json`` (+ summary PNG, videos) to ``out_dir``."""
+    t0 = time.perf_counter()
+    out = Path(out_dir) if out_dir is not None else None
+    cfgs = [TrialConfig(task=task, policy=policy, seed=seed + i, episode_ix=i, progress=progress,
+                        video_path=str(out / "videos" / f"episode_{i:03d}_seed_{seed + i}.mp4") if video and out else None,
+                        time_limit_s=time_limit_s) for i in range(trials)]
+    results = _map(cfgs, workers, progress)
+    eps = sorted(results, key=lambda e: e.episode_ix)
+    limit = time_limit_s if time_limit_s is not None else task.time_limit_s
+    info = EvalInfo(task=task.id, instruction=task.instruction, policy=policy.name, seed=seed, time_limit_s=limit,
+                    assists={"base_assist": task.base_assist, "base_assist_timeconst_s": task.base_assist_timeconst_s,
+                             "grasp_assist": task.grasp.assist, "grasp_break_force_n": task.grasp.break_force_n,
+                             "objects_in_hand_at_reset": task.kind == "hold_and_wipe"},
+                    controller=asdict(task.controller), per_episode=tuple(eps),
+                    aggregated=Aggregated.of(eps, round(time.perf_counter() - t0, 3)))
+    if out is not None:
+        info.write(out / "eval_info.json")
+        if plot:
+            from chip_vla.tasks.plots import plot_summary
+
+            plot_summary(info, out / "eval_summary.png")
+    return info
+
+
+def _map(cfgs: list[TrialConfig], workers: int, progress: bool) -> list[EpisodeResult]:
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(cfgs), desc="trials", unit="trial", position=0)
+    out: list[EpisodeResult] = []
+    if workers <= 1 or len(cfgs) <= 1:
+        for c in cfgs:
+            out.append(_trial_safe(c))
+            if bar is not None:
+                bar.update(1)
+    else:
+        import multiprocessing as mp
+
+        os.environ["CHIP_VLA_EVAL_WORKERS"] = str(workers)
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(var, "1")  # one core per worker (inherited by the spawned processes)
+        ctx = mp.get_context("spawn")  # a GL context or torch threads must not cross a fork
+        with ctx.Pool(processes=min(workers, len(cfgs))) as pool:
+            for r in pool.imap_unordered(_trial_safe, cfgs):
+                out.append(r)
+                if bar is not None:
+                    bar.update(1)
+    if bar is not None:
+        bar.close()
+    return out
