@@ -15,9 +15,10 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from chip_vla.rotations import yaw_matrix
 from chip_vla.runtime.locomotion import wrap, yaw_of
 from chip_vla.tasks import props
-from chip_vla.tasks.expert_base import ScriptedExpert
+from chip_vla.tasks.expert_base import ScriptedExpert, min_jerk
 from chip_vla.tasks.scenes import mass_colour
 
 
@@ -35,6 +36,36 @@ class BoxLiftExpert(ScriptedExpert):
         m_est = mass_from_colour(L.box_rgba, *self.spec.scene.mass_colour_range_kg)
         return float(np.clip(ex.compliance_mass / max(m_est, 1e-3), *ex.compliance_clip))
 
+    def turn_waist(self, angle: float, seconds: float) -> Iterator[None]:
+        """Turn the upper body by ``angle`` (waist yaw; head and wrist targets rotate about the root z axis)."""
+        self.hold_in("root")
+        w0 = [(w.pos.copy(), w.rot.copy()) for w in self.wrists]
+        h0 = (self.head_pos_r.copy(), self.head_rot_r.copy())
+        t0 = self.torso_yaw.copy()
+        n = max(1, int(round(seconds / 0.05)))
+        for i in range(1, n + 1):
+            Rz = yaw_matrix(angle * min_jerk(i / n))
+            for k, (p, R) in enumerate(w0):
+                self.set_wrist(k, Rz @ p, "root")
+                self.set_wrist_rot(k, Rz @ R, "root")
+            self.head_pos_r, self.head_rot_r = Rz @ h0[0], Rz @ h0[1]
+            self.torso_yaw = Rz @ t0
+            yield
+
+    def turn_steps(self, angle: float) -> Iterator[None]:
+        """Turn the whole body by ``angle`` with the planner's stepping gait (needs base assist 'walk')."""
+        ex, env = self.spec.expert, self.env
+        self.hold_in(ex.carry_frame)
+        yaw0 = yaw_of(self.root_pose()[1])
+        goal = wrap(yaw0 + angle)
+        while abs(wrap(goal - yaw_of(self.root_pose()[1]))) > 0.03 and env.time_s < env.spec.time_limit_s:
+            err = wrap(goal - yaw_of(self.root_pose()[1]))
+            self.base.yaw_rate = float(np.clip(3.0 * err, -ex.turn_rate_rps, ex.turn_rate_rps))
+            if abs(self.base.yaw_rate) < 0.08:
+                self.base.yaw_rate = 0.08 * np.sign(err)
+            yield
+        self.base.yaw_rate = 0.0
+
     def script(self) -> Iterator[None]:
         env, ex = self.env, self.spec.expert
         L = env.scene.layout
@@ -48,6 +79,7 @@ class BoxLiftExpert(ScriptedExpert):
         gx = min(bx + ex.grasp_x_ahead_m, 0.48) + self.jitter(1)[0]
         squat = ex.squat_height_m
         c = self.box_compliance()
+        self.torso_yaw = np.eye(3)
         self.comp[:] = c
         self.phase = "squat"
         yield from self.wait(self.T(0.5))
@@ -88,44 +120,36 @@ class BoxLiftExpert(ScriptedExpert):
                 self.wrists[k].pos[2] = min(self.wrists[k].pos[2] + 0.05 * 0.05, 0.95)
             yield
         yield from self.wait(self.T(0.5))
-        # carry in the root frame and turn 90 deg left (planner + base assist 'walk')
         self.phase = "turn"
-        fr = ex.carry_frame  # 'root': with the pelvis; 'path': the planner's smooth path (not the sway)
-        self.hold_in(fr)
-        extra = ex.turn_squeeze_m - ex.squeeze_m  # hug tighter while the gait sways the body
-        goals = {k: (self.wrists[k].pos + np.array([0.0, -extra if k == 0 else extra, 0.0]), fr) for k in range(2)}
-        self.comp[:] = min(c, ex.turn_compliance)  # stiffer while the body moves under the box
-        yield from self.move(self.T(0.5), goals)
-        yaw0 = yaw_of(self.root_pose()[1])
-        goal = wrap(yaw0 + np.pi / 2)
-        while abs(wrap(goal - yaw_of(self.root_pose()[1]))) > 0.03 and env.time_s < env.spec.time_limit_s:
-            err = wrap(goal - yaw_of(self.root_pose()[1]))
-            self.base.yaw_rate = float(np.clip(3.0 * err, -ex.turn_rate_rps, ex.turn_rate_rps))
-            if abs(self.base.yaw_rate) < 0.08:
-                self.base.yaw_rate = 0.08 * np.sign(err)
-            yield
-        self.base.yaw_rate = 0.0
-        yield from self.wait(self.T(2.0))
-        # place: lower in the world frame until the box touches the table, then release and retract
+        if ex.turn_mode == "waist":
+            yield from self.turn_waist(np.pi / 2, self.T(ex.turn_time_s))
+        else:
+            yield from self.turn_steps(np.pi / 2)
+        yield from self.wait(self.T(1.0))
+        # place: reach a little further over the table, then lower the whole body (the reach envelope of
+        # the controller does not turn with the waist, so the arms alone cannot put the box down there)
         self.phase = "place"
-        self.hold_in("world")
-        for _ in range(int(6.0 / 0.05)):
+        self.hold_in("root")
+        fwd, side = self.torso_yaw[:, 0], self.torso_yaw[:, 1]  # torso axes in the root frame
+        yield from self.move(self.T(1.0), {k: (self.wrists[k].pos + fwd * ex.place_reach_m, "root") for k in range(2)})
+        while env.time_s < env.spec.time_limit_s and self.base.height > ex.squat_height_m:
             st = env.task_state()
             if st.box_on_table and st.box_bottom_z - L.table_height < 0.01:
                 break
-            for k in range(2):
-                self.wrists[k].pos[2] -= 0.04 * 0.05
+            self.base.height -= 0.05 * 0.05
             yield
         yield from self.wait(self.T(0.5))
+        # release: soften, open the hands outward (as far as the envelope allows), pull them back, turn back
         self.phase = "release"
         self.close[:] = 0.0
-        p, R = self.root_pose()
-        side = R[:, 1]  # root y axis in the world
-        goals = {k: (self.wrist_in(k, "world") + (1 if k == 0 else -1) * side * (ex.squeeze_m + 0.07), "world")
+        self.comp[:] = 0.05
+        goals = {k: (self.wrists[k].pos + (1 if k == 0 else -1) * side * (ex.squeeze_m + 0.07), "root")
                  for k in range(2)}
         yield from self.move(self.T(1.0), goals)
-        goals = {k: (self.wrist_in(k, "world") - R[:, 0] * 0.12 + np.array([0, 0, 0.05]), "world") for k in range(2)}
+        goals = {k: (self.wrists[k].pos - fwd * 0.22 + np.array([0, 0, 0.12]), "root") for k in range(2)}
         yield from self.move(self.T(1.0), goals)
+        yield from self.turn_waist(-np.pi / 2, self.T(2.0))
+        yield from self.move(self.T(1.0), height=0.76)
         self.phase = "done"
         while True:
             yield

@@ -153,8 +153,8 @@ class BoxLiftScene:
     stand_height_m: Range = field(default=Range(0.25, 0.35), metadata=_POS)  # top of the stand
     stand_half_m: float = 0.07  # half side of the stand's square top (smaller than the box)
     table_height_m: Range = field(default=Range(0.50, 0.55), metadata=_POS)
-    table_center_m: tuple[float, float] = (0.0, 0.58)  # world xy: 90 deg to the robot's left
-    table_half_m: tuple[float, float] = (0.30, 0.25)  # half sizes x, y of the table top
+    table_center_m: tuple[float, float] = (0.0, 0.45)  # world xy: 90 deg to the robot's left
+    table_half_m: tuple[float, float] = (0.22, 0.20)  # half sizes x, y of the table top
     mass_colour_range_kg: tuple[float, float] = (0.2, 2.0)  # light (pale) .. heavy (dark red)
 
 
@@ -177,11 +177,14 @@ class BoxExpertSpec:
     grasp_x_ahead_m: float = 0.05  # wrist sites this far ahead of the box centre (clipped to the reach)
     lean_rad: float = 0.30  # forward torso pitch (waist) while reaching down to the box
     carry_clearance_m: float = 0.08  # box bottom above the table top while carrying
-    carry_bottom_min_m: float = 0.74  # and above the swinging knees while turning
-    carry_frame: str = field(default="root", metadata={"choices": ("root", "path")})  # wrist targets while turning
-    turn_compliance: float = field(default=0.004, metadata={"min": 0.0, "max": 0.05})  # 1/k while turning
-    turn_squeeze_m: float = 0.18  # deeper squeeze while turning (the gait sways the pelvis ~0.1 m)
-    turn_rate_rps: float = 0.5
+    carry_bottom_min_m: float = 0.60  # and above this (the knees swing when stepping)
+    # 'waist': turn the upper body 90 deg (waist yaw, feet planted, no base assist needed);
+    # 'step': turn the whole body with the planner's stepping gait (needs base_assist = 'walk')
+    turn_mode: str = field(default="waist", metadata={"choices": ("waist", "step")})
+    turn_time_s: float = field(default=3.0, metadata={"min": 0.5})  # waist turn duration
+    place_reach_m: float = 0.06  # reach this much further over the table before lowering
+    carry_frame: str = field(default="root", metadata={"choices": ("root", "path")})  # 'step': wrist targets frame
+    turn_rate_rps: float = 0.5  # 'step': yaw rate
     squat_height_m: float = 0.50
     timing_jitter: float = 0.1
     path_jitter_m: float = 0.008
