@@ -1,7 +1,7 @@
 """Configuration of the chip_vla policy (model sizes) and of its fine-tuning run.
 
-Two presets: :func:`cpu_preset` (the defaults; about 0.7 s per step at batch 64 on a 2-core
-CPU, so an hour of training is ~5 k steps) and :func:`gpu_preset` (wider, deeper, more future
+Two presets: :func:`cpu_preset` (the defaults; about 1.1 s per step at batch 64 on 2 idle CPU
+cores, so the default 3 k steps take about an hour) and :func:`gpu_preset` (wider, deeper, more future
 tokens, larger batch). A YAML file given to ``chip-vla finetune --config`` may name a preset
 and override fields::
 
@@ -157,7 +157,7 @@ class TrainConfig:
     """Fine-tuning hyper-parameters (GR00T N1.5 fine-tune defaults where it has one)."""
 
     # --- schedule ---------------------------------------------------------------------------------
-    steps: int = 4000  # optimiser steps (about an hour at the CPU preset on 2 cores)
+    steps: int = 3000  # optimiser steps (about an hour at the CPU preset on 2 idle cores, ~1.1 s/step)
     batch_size: int = 64  # samples per step and per process (global batch = this x processes)
     lr: float = 1e-4  # peak learning rate
     weight_decay: float = 1e-5  # AdamW weight decay
@@ -217,7 +217,7 @@ def _positive(obj: Any, *names: str) -> None:
 
 # ----------------------------------------------------------------------------- presets
 def cpu_preset() -> tuple[ChipVLAConfig, TrainConfig]:
-    """The defaults: small CNN + 4-layer DiT, width 256 (~0.7 s/step at batch 64 on 2 cores)."""
+    """The defaults: small CNN + 4-layer DiT, width 256 (~1.1 s/step at batch 64 on 2 idle cores)."""
     return ChipVLAConfig(), TrainConfig()
 
 

@@ -13,14 +13,7 @@ from typing import Any
 import torch
 from torch.utils.data import Dataset
 
-from chip_vla.constants import (
-    BATCH_ACTION,
-    BATCH_ACTION_PAD,
-    BATCH_EMBODIMENT,
-    BATCH_IMAGES,
-    BATCH_INSTRUCTION,
-    BATCH_STATE,
-)
+from chip_vla import constants as C
 from chip_vla.model.configuration_chip_vla import ChipVLAConfig, TrainConfig
 from chip_vla.model.errors import DatasetMismatchError
 from chip_vla.model.processor_chip_vla import NormStats
@@ -62,33 +55,33 @@ def check_features(data: TrainingData, cfg: ChipVLAConfig) -> None:
         raise DatasetMismatchError(f"{data.source}: the training split has no samples")
     sample: dict[str, Any] = data.train[0]
     src = data.source
-    for key in (BATCH_IMAGES, BATCH_STATE, BATCH_ACTION, BATCH_INSTRUCTION):
+    for key in (C.BATCH_IMAGES, C.BATCH_STATE, C.BATCH_ACTION, C.BATCH_INSTRUCTION):
         if key not in sample:
             raise DatasetMismatchError(f"{src}: samples have no field {key!r} (fields: {', '.join(sample)})")
-    img = torch.as_tensor(sample[BATCH_IMAGES])
+    img = torch.as_tensor(sample[C.BATCH_IMAGES])
     want = (cfg.n_cameras, 3, cfg.image_size, cfg.image_size)
     if img.dim() != 4 or img.shape[0] != cfg.n_cameras:
-        raise DatasetMismatchError(f"{src}: field {BATCH_IMAGES!r} has {img.shape[0] if img.dim() else 0} "
+        raise DatasetMismatchError(f"{src}: field {C.BATCH_IMAGES!r} has {img.shape[0] if img.dim() else 0} "
                                    f"camera(s) (shape {tuple(img.shape)}); config cameras={list(cfg.cameras)}")
     if tuple(img.shape) != want:
-        raise DatasetMismatchError(f"{src}: field {BATCH_IMAGES!r} has shape {tuple(img.shape)}; config expects "
+        raise DatasetMismatchError(f"{src}: field {C.BATCH_IMAGES!r} has shape {tuple(img.shape)}; config expects "
                                    f"{want} (cameras, image_size={cfg.image_size})")
     if img.dtype != torch.uint8:
-        raise DatasetMismatchError(f"{src}: field {BATCH_IMAGES!r} has dtype {img.dtype}, expected uint8")
-    state = torch.as_tensor(sample[BATCH_STATE])
+        raise DatasetMismatchError(f"{src}: field {C.BATCH_IMAGES!r} has dtype {img.dtype}, expected uint8")
+    state = torch.as_tensor(sample[C.BATCH_STATE])
     if tuple(state.shape) != (cfg.state_dim,):
-        raise DatasetMismatchError(f"{src}: field {BATCH_STATE!r} has shape {tuple(state.shape)}; config "
+        raise DatasetMismatchError(f"{src}: field {C.BATCH_STATE!r} has shape {tuple(state.shape)}; config "
                                    f"state_dim={cfg.state_dim}")
-    action = torch.as_tensor(sample[BATCH_ACTION])
+    action = torch.as_tensor(sample[C.BATCH_ACTION])
     if tuple(action.shape) != (cfg.chunk_size, cfg.action_dim):
-        raise DatasetMismatchError(f"{src}: field {BATCH_ACTION!r} has shape {tuple(action.shape)}; config "
+        raise DatasetMismatchError(f"{src}: field {C.BATCH_ACTION!r} has shape {tuple(action.shape)}; config "
                                    f"expects (chunk_size={cfg.chunk_size}, action_dim={cfg.action_dim})")
-    if BATCH_ACTION_PAD in sample and tuple(torch.as_tensor(sample[BATCH_ACTION_PAD]).shape) != (cfg.chunk_size,):
-        raise DatasetMismatchError(f"{src}: field {BATCH_ACTION_PAD!r} has shape "
-                                   f"{tuple(torch.as_tensor(sample[BATCH_ACTION_PAD]).shape)}; expected "
+    if C.BATCH_ACTION_PAD in sample and tuple(torch.as_tensor(sample[C.BATCH_ACTION_PAD]).shape) != (cfg.chunk_size,):
+        raise DatasetMismatchError(f"{src}: field {C.BATCH_ACTION_PAD!r} has shape "
+                                   f"{tuple(torch.as_tensor(sample[C.BATCH_ACTION_PAD]).shape)}; expected "
                                    f"(chunk_size={cfg.chunk_size},)")
-    if BATCH_EMBODIMENT in sample and not 0 <= int(sample[BATCH_EMBODIMENT]) < cfg.num_embodiments:
-        raise DatasetMismatchError(f"{src}: field {BATCH_EMBODIMENT!r}={int(sample[BATCH_EMBODIMENT])} is outside "
+    if C.BATCH_EMBODIMENT in sample and not 0 <= int(sample[C.BATCH_EMBODIMENT]) < cfg.num_embodiments:
+        raise DatasetMismatchError(f"{src}: field {C.BATCH_EMBODIMENT!r}={int(sample[C.BATCH_EMBODIMENT])} is outside "
                                    f"[0, num_embodiments={cfg.num_embodiments})")
     if not data.instructions:
-        raise DatasetMismatchError(f"{src}: the dataset lists no instructions ({BATCH_INSTRUCTION!r})")
+        raise DatasetMismatchError(f"{src}: the dataset lists no instructions ({C.BATCH_INSTRUCTION!r})")

@@ -27,14 +27,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from chip_vla.constants import (
-    BATCH_ACTION,
-    BATCH_ACTION_PAD,
-    BATCH_EMBODIMENT,
-    BATCH_IMAGES,
-    BATCH_INSTRUCTION,
-    BATCH_STATE,
-)
+from chip_vla import constants as C
 from chip_vla.model import checkpoint as ck
 from chip_vla.model.configuration_chip_vla import RunConfig
 from chip_vla.model.data_bridge import TrainingData
@@ -135,13 +128,13 @@ def evaluate(policy: ChipVLAPolicy, loader: DataLoader, max_batches: int) -> tup
             break
         loss, _ = policy(batch, generator=g)
         m, pp = policy.model, policy.processor
-        images = batch[BATCH_IMAGES].to(dev)
-        state_n = pp.normalize_state(batch[BATCH_STATE].to(dev))
-        action_n = pp.normalize_action(batch[BATCH_ACTION].to(dev))
-        emb = torch.as_tensor(batch.get(BATCH_EMBODIMENT, torch.zeros(len(images), dtype=torch.long))).to(dev)
+        images = batch[C.BATCH_IMAGES].to(dev)
+        state_n = pp.normalize_state(batch[C.BATCH_STATE].to(dev))
+        action_n = pp.normalize_action(batch[C.BATCH_ACTION].to(dev))
+        emb = torch.as_tensor(batch.get(C.BATCH_EMBODIMENT, torch.zeros(len(images), dtype=torch.long))).to(dev)
         noise = torch.randn(action_n.shape, generator=g).to(dev)
-        pred = m.sample_actions(images, m.language(list(batch[BATCH_INSTRUCTION])), state_n, emb, noise)
-        pad = batch.get(BATCH_ACTION_PAD)
+        pred = m.sample_actions(images, m.language(list(batch[C.BATCH_INSTRUCTION])), state_n, emb, noise)
+        pad = batch.get(C.BATCH_ACTION_PAD)
         mses.append(float(masked_mse(pred, action_n, pad.to(dev) if pad is not None else None)))
         losses.append(float(loss))
         weights.append(len(images))
