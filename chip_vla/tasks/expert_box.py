@@ -90,7 +90,7 @@ class BoxLiftExpert(ScriptedExpert):
         for k, side in enumerate(("left", "right")):  # palms flat on the box sides, fingers forward
             self.set_wrist_rot(k, props.palm_flat_rotation(env.m, side), "world")
         out = sy / 2 + 0.08
-        wide = max(sy / 2 + 0.15, 0.24)  # come from the side, clear of the box's near corners
+        wide = sy / 2 + 0.12  # come from the side, clear of the box's near corners
         yield from self.move(self.T(1.0), {0: (np.array([gx - 0.05, by + wide, gz + 0.05]), "world"),
                                            1: (np.array([gx - 0.05, by - wide, gz + 0.05]), "world")},
                              head=self.lean(ex.lean_rad))

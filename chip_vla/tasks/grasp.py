@@ -105,7 +105,11 @@ class GraspModel:
 
     # ------------------------------------------------------------------ actions
     def attach(self, hand: int, name: str) -> None:
-        """Weld ``name`` to ``hand`` now with the current relative pose (an object placed in hand at reset)."""
+        """Weld ``name`` to ``hand`` now with the current relative pose (an object placed in hand at reset).
+
+        Does nothing when the assist is off (the object then simply falls)."""
+        if not self.spec.assist:
+            return
         obj = self.objects[name]
         self._activate(obj)
         self.state.held[hand] = name

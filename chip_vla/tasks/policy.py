@@ -4,6 +4,8 @@ A policy has ``needs_images`` (render the stereo pair into observations), ``rese
 ``select_action(obs) -> (35,)``. :class:`PolicySpec` is the picklable description a worker process
 turns into a policy with :func:`make_policy` (one policy and one sim per process).
 
+``import``: any factory ``module:attr`` called with the task spec (custom action sources, tests).
+
 ``checkpoint``: :class:`CheckpointPolicy` adapts a :class:`chip_vla.model.modeling_chip_vla.ChipVLAPolicy`
 (``chip_vla.model.checkpoint.load_policy``) to the env's observations — images resized to the
 model's ``image_size``, (n_cam, 3, h, w) uint8 in the model's camera order, the 58-float state and
@@ -19,13 +21,14 @@ import numpy as np
 from chip_vla.tasks.errors import TaskError
 from chip_vla.tasks.spec import TaskSpec
 
-POLICY_KINDS = ("expert", "checkpoint")
+POLICY_KINDS = ("expert", "checkpoint", "import")
 
 
 @dataclass(frozen=True)
 class PolicySpec:
-    kind: str = "expert"  # 'expert' | 'checkpoint'
+    kind: str = "expert"  # 'expert' | 'checkpoint' | 'import'
     checkpoint: str | None = None  # checkpoint / run directory for kind 'checkpoint'
+    target: str | None = None  # kind 'import': "package.module:Factory", called with the task spec
     compliance: tuple[float, float] | None = None  # expert only: fixed 1/k per hand (ablations)
     device: str = "cpu"
 
@@ -34,11 +37,15 @@ class PolicySpec:
             raise ValueError(f"PolicySpec.kind must be one of {', '.join(POLICY_KINDS)}, got {self.kind!r}")
         if self.kind == "checkpoint" and not self.checkpoint:
             raise ValueError("PolicySpec.checkpoint is required for kind 'checkpoint' (--checkpoint PATH)")
+        if self.kind == "import" and (not self.target or ":" not in self.target):
+            raise ValueError(f"PolicySpec.target must be 'module:Factory' for kind 'import', got {self.target!r}")
 
     @property
     def name(self) -> str:
         if self.kind == "checkpoint":
             return f"checkpoint:{self.checkpoint}"
+        if self.kind == "import":
+            return f"import:{self.target}"
         return "expert" if self.compliance is None else f"expert(1/k={self.compliance[0]:g},{self.compliance[1]:g})"
 
 
@@ -91,4 +98,9 @@ class CheckpointPolicy:
 def make_policy(p: PolicySpec, task: TaskSpec):
     if p.kind == "expert":
         return make_expert(task, p.compliance)
+    if p.kind == "import":
+        import importlib
+
+        mod, attr = p.target.split(":", 1)  # type: ignore[union-attr]
+        return getattr(importlib.import_module(mod), attr)(task)
     return CheckpointPolicy(p.checkpoint, p.device)  # type: ignore[arg-type]

@@ -153,8 +153,8 @@ class BoxLiftScene:
     stand_height_m: Range = field(default=Range(0.25, 0.35), metadata=_POS)  # top of the stand
     stand_half_m: float = 0.07  # half side of the stand's square top (smaller than the box)
     table_height_m: Range = field(default=Range(0.50, 0.55), metadata=_POS)
-    table_center_m: tuple[float, float] = (0.0, 0.45)  # world xy: 90 deg to the robot's left
-    table_half_m: tuple[float, float] = (0.22, 0.20)  # half sizes x, y of the table top
+    table_center_m: tuple[float, float] = (-0.05, 0.48)  # world xy: 90 deg to the robot's left
+    table_half_m: tuple[float, float] = (0.20, 0.20)  # half sizes x, y of the table top
     mass_colour_range_kg: tuple[float, float] = (0.2, 2.0)  # light (pale) .. heavy (dark red)
 
 
