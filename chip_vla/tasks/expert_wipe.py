@@ -23,6 +23,8 @@ from chip_vla.tasks import props
 from chip_vla.tasks.expert_base import DT, ScriptedExpert
 
 WIPE_COMPLIANCE = 0.05
+PRESS_FORCE_N = 2.5  # contact force the expert aims for while wiping (erasing needs > 1 N)
+PRESS_GAIN = 0.004  # [m/N] per action: deeper target when the pad presses too lightly
 ROW_OVERLAP = 0.7  # row spacing = overlap * pad width
 
 
@@ -58,9 +60,17 @@ class WipingExpert(ScriptedExpert):
         o, R = self.board_frame()
         return (R.T @ (self.env.d.geom_xpos[self.pad_g] - o))[:2]
 
-    def site_offset_w(self) -> np.ndarray:
+    def capture_tool(self) -> None:
+        """Remember where the pad sits in the wrist-site frame (fixed while the weld holds)."""
         d = self.env.d
-        return d.site_xpos[self.site] - d.geom_xpos[self.pad_g]
+        R = d.site_xmat[self.site].reshape(3, 3)
+        self.pad_in_site = R.T @ (d.geom_xpos[self.pad_g] - d.site_xpos[self.site])
+
+    def site_for_pad(self, pad_w: np.ndarray) -> np.ndarray:
+        """Wrist-site target that puts the pad at ``pad_w`` with the hand at its *commanded* orientation."""
+        w = self.wrists[self.hand]
+        R_des = self.convert_rot(w.rot, w.rot_frame, "world")
+        return pad_w - R_des @ self.pad_in_site
 
     def remaining_uv(self) -> np.ndarray:
         ink = self.env.ink
@@ -89,13 +99,44 @@ class WipingExpert(ScriptedExpert):
         return rows
 
     def track_pad(self, uv: np.ndarray, height: float, gain: float) -> None:
-        """Set the wiping wrist's world target so the pad goes to (uv, height); ``gain`` corrects the sag."""
-        err = uv - self.pad_uv()
-        self.sag += gain * np.clip(err, -0.05, 0.05)
-        self.sag = np.clip(self.sag, -0.12, 0.12)
-        _, R = self.board_frame()
-        goal = self.pad_target_w(uv, height) + self.site_offset_w() + R[:, :2] @ self.sag
+        """Set the wiping wrist's world target so the pad goes to (uv, height).
+
+        ``gain`` integrates the pad's measured tangential error (the sag of a compliant hand, the tool's
+        weight); while hovering (``height`` >= 0) the error along the normal is integrated as well, so a
+        stiff hand does not drag the pad over the board.
+        """
+        o, R = self.board_frame()
+        pad = R.T @ (self.env.d.geom_xpos[self.pad_g] - o)
+        err = np.array([uv[0] - pad[0], uv[1] - pad[1], 0.0])
+        if height >= 0.0:
+            err[2] = (self.pad_half[2] + height) - pad[2]
+            self.press = 0.0
+        else:  # pressing: regulate the pad's contact force (the operator feels/sees the wiper bite)
+            f = self.env.ink.last_force_n
+            self.press = float(np.clip(self.press + PRESS_GAIN * (PRESS_FORCE_N - f), -0.03, 0.15))
+            height -= self.press
+        g = np.array([gain, gain, max(gain, 0.05) if height >= 0.0 else 0.0])
+        self.sag = np.clip(self.sag + g * np.clip(err, -0.05, 0.05), -0.12, 0.12)
+        goal = self.site_for_pad(self.pad_target_w(uv, height) + R @ self.sag)
         self.set_wrist(self.hand, goal, "world")
+
+    def stiffen(self) -> None:
+        """Switch the wiping hand to stiff (1/k 0) at its measured pose: no jump toward a stale target."""
+        d = self.env.d
+        self.set_wrist(self.hand, d.site_xpos[self.site].copy(), "world")
+        self.comp[self.hand] = 0.0
+        self.sag = np.zeros(3)
+        self.press = 0.0
+
+    def lift_off(self, depth: float, seconds: float) -> Iterator[None]:
+        """Compliant, from pressed to hovering 3 cm over where the pad is, then stiffen."""
+        uv = self.pad_uv()
+        n = max(1, int(round(seconds / DT)))
+        for i in range(1, n + 1):
+            self.track_pad(uv, -depth + (depth + 0.03) * i / n, 0.0)
+            yield
+        yield from self.wait(0.3)
+        self.stiffen()
 
     def glide(self, uv_from: np.ndarray, uv_to: np.ndarray, height: float, speed: float,
               gain: float) -> Iterator[None]:
@@ -117,7 +158,8 @@ class WipingExpert(ScriptedExpert):
 
     def wipe(self, depth: float, speed: float, raster_passes: int = 2) -> Iterator[None]:
         """Raster passes over the ink, then spot-cleaning of what is left, until no ink is left."""
-        self.sag = np.zeros(2)
+        self.sag = np.zeros(3)
+        self.press = 0.0
         n_pass = 0
         while True:
             uv = self.remaining_uv()
@@ -134,7 +176,7 @@ class WipingExpert(ScriptedExpert):
             start = np.array([u0, a0]) + self.jitter(2)
             # hover over the first row stiff, then switch to compliant and press in
             self.phase = "approach"
-            self.comp[self.hand] = 0.0
+            self.stiffen()
             yield from self.glide(self.pad_uv(), start, 0.03, speed * 1.5, 0.0)
             self.phase = "wipe"
             self.comp[self.hand] = WIPE_COMPLIANCE
@@ -151,13 +193,13 @@ class WipingExpert(ScriptedExpert):
                 if self.env.ink.n_left == 0:
                     return
             # lift off before the next pass
-            self.comp[self.hand] = 0.0
-            yield from self.glide(here, here, 0.03, speed, 0.0)
+            yield from self.lift_off(depth, self.T(0.6))
 
 
 class HoldAndWipeExpert(WipingExpert):
     def script(self) -> Iterator[None]:
         self.setup_geometry()
+        self.capture_tool()
         ex = self.spec.expert
         self.close[:] = 1.0
         self.comp[:] = [self.spec.compliance.left, 0.0]
@@ -194,9 +236,13 @@ class WipeWhiteboardExpert(WipingExpert):
         def site_for_capsule_at(p):
             return p + (d.site_xpos[self.site] - d.geom_xpos[cap_g])
 
-        above = handle + np.array([-0.02, 0.0, 0.12])
+        # fist along the handle: the hand's capsule along world +x, palm to the left, from above
+        self.set_wrist_rot(1, props.palm_flat_rotation(env.m, "right"), "world")
+        above = handle + np.array([-0.04, 0.0, 0.12])
         yield from self.move(self.T(1.5), {1: (site_for_capsule_at(above), "world")})
-        grasp_at = handle + np.array([0.0, 0.0, env.m.geom_size[self.handle_g][2] + 0.02])
+        top = env.m.geom_size[self.handle_g][2]  # handle half height (its local z is world -x; y is up)
+        top = env.m.geom_size[self.handle_g][1]
+        grasp_at = handle + np.array([-0.03, 0.0, top + 0.025])
         for _ in range(2):  # re-aim with the capsule offset of the current hand pose
             yield from self.move(self.T(0.8), {1: (site_for_capsule_at(grasp_at), "world")})
         self.phase = "grasp"
@@ -206,6 +252,9 @@ class WipeWhiteboardExpert(WipingExpert):
                 break
             yield
         yield from self.wait(self.T(0.3))
+        # keep the hand's world orientation of the grasp: the pad then faces the board as on the ledge
+        self.set_wrist_rot(1, d.site_xmat[self.site].reshape(3, 3).copy(), "world")
+        self.capture_tool()
         self.phase = "lift"
         lift = self.wrist_in(1, "world") + np.array([-0.03, 0.0, 0.10])
         yield from self.move(self.T(1.0), {1: (lift, "world")})
