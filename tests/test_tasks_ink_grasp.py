@@ -138,7 +138,7 @@ def test_far_hand_does_not_grasp_and_assist_off_never_welds():
 
 
 def test_weld_breaks_above_the_force_limit_and_needs_reopening():
-    m, d, g, tool = grasp_world(1.0, 0.005, GraspSpec(break_force_n=5.0))  # 9.8 N weight > 5 N
+    m, d, g, tool = grasp_world(1.0, 0.005, GraspSpec(break_force_n=5.0, break_hold_s=0.05))  # 9.8 N > 5 N
     run(m, d, g, [0.0, 1.0], 0.1)
     assert g.holding(1) == "tool"
     run(m, d, g, [0.0, 1.0], 0.6, lift_rate=0.2)

@@ -113,7 +113,7 @@ class WipingExpert(ScriptedExpert):
             self.press = 0.0
         else:  # pressing: regulate the pad's contact force (the operator feels/sees the wiper bite)
             f = self.env.ink.last_force_n
-            self.press = float(np.clip(self.press + PRESS_GAIN * (PRESS_FORCE_N - f), -0.03, 0.15))
+            self.press = float(np.clip(self.press + PRESS_GAIN * (PRESS_FORCE_N - f), -0.03, 0.10))
             height -= self.press
         g = np.array([gain, gain, max(gain, 0.05) if height >= 0.0 else 0.0])
         self.sag = np.clip(self.sag + g * np.clip(err, -0.05, 0.05), -0.12, 0.12)
@@ -214,6 +214,19 @@ class HoldAndWipeExpert(WipingExpert):
 
 
 class WipeWhiteboardExpert(WipingExpert):
+    def walk_to_x(self, x_goal: float, speed: float, tol: float = 0.02) -> Iterator[None]:
+        """Walk forward/backward (planner + base assist 'walk') until the pelvis x is within ``tol``."""
+        env = self.env
+        t_end = env.time_s + 30.0
+        while env.time_s < t_end:
+            gap = x_goal - env.d.xpos[env.g1.root_body][0]
+            if abs(gap) < tol:
+                break
+            self.base.vx = float(np.sign(gap) * np.clip(1.5 * abs(gap), 0.08, speed))
+            yield
+        self.base.vx = 0.0
+        yield from self.wait(self.T(3.0))  # the base assist lets go 1.5 s after the motion; the stance settles
+
     def script(self) -> Iterator[None]:
         self.setup_geometry()
         env, ex, sc = self.env, self.spec.expert, self.spec.scene
@@ -221,27 +234,29 @@ class WipeWhiteboardExpert(WipingExpert):
         # walk up to the board: closed loop on the pelvis x (planner + base assist 'walk')
         self.phase = "walk"
         work_x = sc.board_x_m - ex.work_distance_m + self.jitter(1)[0]
-        while env.d.xpos[env.g1.root_body][0] < work_x - 0.02 and env.time_s < 30.0:
-            gap = work_x - env.d.xpos[env.g1.root_body][0]
-            self.base.vx = float(np.clip(1.5 * gap, 0.08, ex.walk_speed_mps))
-            yield
-        self.base.vx = 0.0
-        yield from self.wait(self.T(2.0))
-        # reach the handle with a stiff hand, close, lift the wiper off the ledge
+        yield from self.walk_to_x(work_x, ex.walk_speed_mps)
+        # the stance may shift when the base assist lets go: re-walk (aiming off by the shift) until close
+        goal = work_x
+        for _ in range(1):
+            err = env.d.xpos[env.g1.root_body][0] - work_x
+            if abs(err) <= 0.03:
+                break
+            goal -= err
+            yield from self.walk_to_x(goal, 0.15)
         self.phase = "reach"
+        handle = env.d.geom_xpos[self.handle_g].copy()
+        self.set_wrist_rot(1, props.palm_flat_rotation(env.m, "right"), "world")
+        yield from self.move(self.T(1.5), {1: (handle + np.array([-0.15, 0.0, 0.15]), "world")})
         d = env.d
         cap_g = props.geom_id(env.m, "right_hand_collision")
-        handle = d.geom_xpos[self.handle_g].copy()
 
         def site_for_capsule_at(p):
             return p + (d.site_xpos[self.site] - d.geom_xpos[cap_g])
 
-        # fist along the handle: the hand's capsule along world +x, palm to the left, from above
-        self.set_wrist_rot(1, props.palm_flat_rotation(env.m, "right"), "world")
+        # fist along the handle (the hand's capsule along world +x, palm to the left), from above
         above = handle + np.array([-0.04, 0.0, 0.12])
         yield from self.move(self.T(1.5), {1: (site_for_capsule_at(above), "world")})
-        top = env.m.geom_size[self.handle_g][2]  # handle half height (its local z is world -x; y is up)
-        top = env.m.geom_size[self.handle_g][1]
+        top = env.m.geom_size[self.handle_g][1]  # handle half height (its local y is world up)
         grasp_at = handle + np.array([-0.03, 0.0, top + 0.025])
         for _ in range(2):  # re-aim with the capsule offset of the current hand pose
             yield from self.move(self.T(0.8), {1: (site_for_capsule_at(grasp_at), "world")})

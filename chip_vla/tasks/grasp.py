@@ -9,7 +9,8 @@ The G1 model has no finger actuators (rubber hands), so hand closure drives this
   pose as its reference, so nothing jumps;
 * **release** — closure ≤ the threshold → the weld is deactivated;
 * **break** — the translational force through the weld (its first three constraint rows of
-  ``efc_force``, world frame [N]) above ``break_force_n`` → the weld is deactivated and the hand
+  ``efc_force``, world frame [N]) above ``break_force_n`` for ``break_hold_s`` (a sustained overload,
+  not a 10 ms impact spike; 0 breaks on the first sample) → the weld is deactivated and the hand
   must open (closure ≤ threshold) before it can grasp again. A board can be dropped and a grasp can
   fail.
 
@@ -57,6 +58,7 @@ class GraspState:
     must_open: list[bool] = field(default_factory=lambda: [False, False])
     events: list[GraspEvent] = field(default_factory=list)
     peak_weld_force_n: float = 0.0
+    over_since: list[float | None] = field(default_factory=lambda: [None, None])  # overload start per hand
 
 
 class GraspModel:
@@ -147,9 +149,16 @@ class GraspModel:
                 obj = self.objects[name]
                 f = self.weld_force(obj)
                 st.peak_weld_force_n = max(st.peak_weld_force_n, f)
+                now = float(self.d.time)
                 if f > self.spec.break_force_n:
+                    if st.over_since[hand] is None:
+                        st.over_since[hand] = now
+                else:
+                    st.over_since[hand] = None
+                if st.over_since[hand] is not None and now - st.over_since[hand] >= self.spec.break_hold_s - 1e-9:
                     self._deactivate(hand, obj, "break", f)
                     st.must_open[hand] = True
+                    st.over_since[hand] = None
                 elif not closed:
                     self._deactivate(hand, obj, "release")
                 continue

@@ -213,10 +213,10 @@ class WipeLayout:
 
 
 class WipeWhiteboardScene(TaskScene):
-    """A large whiteboard fixed ahead (surface facing -x), a wiper on its ledge, text in ink cells.
+    """A large whiteboard fixed ahead (surface facing -x), a wiper on a tray on the board, text in ink cells.
 
     Board surface coordinates: u = world -y (the robot's right), v = world +z, origin at the board centre.
-    The wiper stands on the ledge with its pad against the board and its handle toward the robot.
+    The wiper stands on the tray with its pad against the board and its handle toward the robot.
     """
 
     def __init__(self, spec: WipeWhiteboardSpec, seed: int):
@@ -242,13 +242,15 @@ class WipeWhiteboardScene(TaskScene):
         ledge_t = 0.02
         add_static_box(spec, "ledge", [s.ledge_depth_m / 2, W / 2, ledge_t / 2],
                        [s.board_x_m - s.ledge_depth_m / 2, 0.0, s.board_bottom_m - ledge_t / 2], rgba=(0.6, 0.6, 0.62, 1))
+        # the wiper's tray: a short shelf on the board at a comfortable height (not the low ledge)
+        add_static_box(spec, "tray", [s.ledge_depth_m / 2, s.tray_half_width_m, ledge_t / 2],
+                       [s.board_x_m - s.ledge_depth_m / 2, L.wiper_y, s.tray_height_m - ledge_t / 2],
+                       rgba=(0.6, 0.6, 0.62, 1))
         add_static_box(spec, "board_stand", [0.04, 0.3, s.board_bottom_m / 2 - 0.01],
                        [s.board_x_m + 0.05, 0.0, s.board_bottom_m / 2 - 0.01], rgba=(0.4, 0.4, 0.42, 1))
         w = s.wiper
-        wq = props.quat_from_axes([0, 1, 0], [0, 0, 1])  # local z = -x... see below
-        # local x = +y, local y = +z -> local z = x cross y = -x? (+y) x (+z) = +x; flip x to get z = -x
-        wq = props.quat_from_axes([0, -1, 0], [0, 0, 1])
-        pos = [s.board_x_m - w.pad_size_m[2] / 2 - 0.001, L.wiper_y, s.board_bottom_m + w.pad_size_m[1] / 2 + 0.001]
+        wq = props.quat_from_axes([0, -1, 0], [0, 0, 1])  # pad local x = -y, y = up -> z = -x (toward the robot)
+        pos = [s.board_x_m - w.pad_size_m[2] / 2 - 0.001, L.wiper_y, s.tray_height_m + w.pad_size_m[1] / 2 + 0.001]
         props.add_wiper(spec, "wiper", w, L.wiper_mass, pos, wq.tolist())
         props.make_graspable(spec, "wiper", "right")
 

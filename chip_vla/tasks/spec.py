@@ -44,6 +44,7 @@ class GraspSpec:
     close_threshold: float = field(default=0.5, metadata={"min": 0.0, "max": 1.0})  # closure that grasps
     touch_distance_m: float = field(default=0.02, metadata=_POS)  # hand-geom to handle distance that counts
     break_force_n: float = field(default=60.0, metadata={"min": 0.1})  # force through the weld that breaks it
+    break_hold_s: float = field(default=0.03, metadata={"min": 0.0})  # ... when sustained this long (not an impact)
     timeconst_s: float = field(default=0.02, metadata={"min": 0.002})  # weld softness (solref time constant)
 
 
@@ -94,8 +95,10 @@ class WipeWhiteboardScene:
     board_x_m: float = 1.45  # world x of the board surface; the robot faces +x
     start_back_m: Range = field(default=Range(0.5, 1.0), metadata=_POS)  # start distance behind the work spot
     start_lateral_m: Range = Range(-0.05, 0.05)
-    ledge_depth_m: float = 0.10  # tray at the bottom of the board that holds the wiper
-    wiper_y_m: Range = Range(-0.28, -0.22)  # wiper position along the ledge (world y)
+    ledge_depth_m: float = 0.10  # depth of the ledge at the board's bottom and of the wiper's tray
+    tray_height_m: float = 0.85  # top of the short tray on the board that holds the wiper
+    tray_half_width_m: float = 0.08
+    wiper_y_m: Range = Range(-0.28, -0.22)  # wiper position on the tray (world y)
     wiper: WiperSpec = field(default_factory=WiperSpec)
     ink: InkSpec = field(default_factory=InkSpec)
 
