@@ -24,6 +24,7 @@ from chip_vla.tasks.expert_base import DT, ScriptedExpert
 
 WIPE_COMPLIANCE = 0.05
 PRESS_FORCE_N = 2.5  # contact force the expert aims for while wiping (erasing needs > 1 N)
+MAX_PAD_OFFSET_M = 0.12  # pad centre further than this from the wrist site: the grasp slipped, retry
 PRESS_GAIN = 0.004  # [m/N] per action: deeper target when the pad presses too lightly
 ROW_OVERLAP = 0.7  # row spacing = overlap * pad width
 
@@ -214,6 +215,35 @@ class HoldAndWipeExpert(WipingExpert):
 
 
 class WipeWhiteboardExpert(WipingExpert):
+    def grasp_wiper(self) -> Iterator[None]:
+        """Stiff right hand over the handle (fist along it, from above), close, wait for the weld."""
+        env = self.env
+        d = env.d
+        cap_g = props.geom_id(env.m, "right_hand_collision")
+        handle = d.geom_xpos[self.handle_g].copy()
+
+        def site_for_capsule_at(p):
+            return p + (d.site_xpos[self.site] - d.geom_xpos[cap_g])
+
+        self.phase = "reach"
+        self.set_wrist_rot(1, props.palm_flat_rotation(env.m, "right"), "world")
+        above = handle + np.array([-0.04, 0.0, 0.12])
+        yield from self.move(self.T(1.5), {1: (site_for_capsule_at(above), "world")})
+        top = env.m.geom_size[self.handle_g][1]  # handle half height (its local y is world up)
+        grasp_at = handle + np.array([-0.03, 0.0, top + 0.025])
+        for _ in range(2):  # re-aim with the capsule offset of the current hand pose
+            yield from self.move(self.T(0.8), {1: (site_for_capsule_at(grasp_at), "world")})
+        self.phase = "grasp"
+        self.close[1] = 1.0
+        for _ in range(int(2.0 / DT)):
+            if env.grasp.holding(1) == "wiper":
+                break
+            yield
+        yield from self.wait(self.T(0.3))
+        # keep the hand's world orientation of the grasp: the pad then faces the board as on the tray
+        self.set_wrist_rot(1, d.site_xmat[self.site].reshape(3, 3).copy(), "world")
+        self.capture_tool()
+
     def walk_to_x(self, x_goal: float, speed: float, tol: float = 0.02) -> Iterator[None]:
         """Walk forward/backward (planner + base assist 'walk') until the pelvis x is within ``tol``."""
         env = self.env
@@ -247,29 +277,14 @@ class WipeWhiteboardExpert(WipingExpert):
         handle = env.d.geom_xpos[self.handle_g].copy()
         self.set_wrist_rot(1, props.palm_flat_rotation(env.m, "right"), "world")
         yield from self.move(self.T(1.5), {1: (handle + np.array([-0.15, 0.0, 0.15]), "world")})
-        d = env.d
-        cap_g = props.geom_id(env.m, "right_hand_collision")
-
-        def site_for_capsule_at(p):
-            return p + (d.site_xpos[self.site] - d.geom_xpos[cap_g])
-
-        # fist along the handle (the hand's capsule along world +x, palm to the left), from above
-        above = handle + np.array([-0.04, 0.0, 0.12])
-        yield from self.move(self.T(1.5), {1: (site_for_capsule_at(above), "world")})
-        top = env.m.geom_size[self.handle_g][1]  # handle half height (its local y is world up)
-        grasp_at = handle + np.array([-0.03, 0.0, top + 0.025])
-        for _ in range(2):  # re-aim with the capsule offset of the current hand pose
-            yield from self.move(self.T(0.8), {1: (site_for_capsule_at(grasp_at), "world")})
-        self.phase = "grasp"
-        self.close[1] = 1.0
-        for _ in range(int(2.0 / DT)):
-            if env.grasp.holding(1) == "wiper":
+        for _ in range(3):  # a good grasp holds the pad next to the fist; otherwise open and retry
+            yield from self.grasp_wiper()
+            if env.grasp.holding(1) == "wiper" and np.linalg.norm(self.pad_in_site) < MAX_PAD_OFFSET_M:
                 break
-            yield
-        yield from self.wait(self.T(0.3))
-        # keep the hand's world orientation of the grasp: the pad then faces the board as on the ledge
-        self.set_wrist_rot(1, d.site_xmat[self.site].reshape(3, 3).copy(), "world")
-        self.capture_tool()
+            self.phase = "regrasp"
+            self.close[1] = 0.0
+            self.stiffen()
+            yield from self.move(self.T(1.0), {1: (self.wrist_in(1, "world") + np.array([-0.05, 0.0, 0.08]), "world")})
         self.phase = "lift"
         lift = self.wrist_in(1, "world") + np.array([-0.03, 0.0, 0.10])
         yield from self.move(self.T(1.0), {1: (lift, "world")})
