@@ -23,6 +23,7 @@ from chip_vla.tasks import props
 from chip_vla.tasks.expert_base import DT, ScriptedExpert
 
 WIPE_COMPLIANCE = 0.05
+HOVER_COMPLIANCE = 0.0  # moving the tool between strokes (0.01 measured worse on seeds 1 and 18)
 PRESS_FORCE_N = 2.5  # contact force the expert aims for while wiping (erasing needs > 1 N)
 MAX_PAD_OFFSET_M = 0.12  # pad centre further than this from the wrist site: the grasp slipped, retry
 PRESS_GAIN = 0.004  # [m/N] per action: deeper target when the pad presses too lightly
@@ -121,11 +122,12 @@ class WipingExpert(ScriptedExpert):
         goal = self.site_for_pad(self.pad_target_w(uv, height) + R @ self.sag)
         self.set_wrist(self.hand, goal, "world")
 
-    def stiffen(self) -> None:
-        """Switch the wiping hand to stiff (1/k 0) at its measured pose: no jump toward a stale target."""
+    def stiffen(self, compliance: float | None = None) -> None:
+        """Switch the wiping hand to ``compliance`` (default :data:`HOVER_COMPLIANCE`) at its measured pose:
+        no jump toward a stale target."""
         d = self.env.d
         self.set_wrist(self.hand, d.site_xpos[self.site].copy(), "world")
-        self.comp[self.hand] = 0.0
+        self.comp[self.hand] = HOVER_COMPLIANCE if compliance is None else compliance
         self.sag = np.zeros(3)
         self.press = 0.0
 
