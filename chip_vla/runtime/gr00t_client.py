@@ -29,6 +29,7 @@ import numpy as np
 from chip_vla import layout
 from chip_vla.constants import BATCH_IMAGES, BATCH_INSTRUCTION, BATCH_STATE, CAMERA_NAMES, CHUNK
 from chip_vla.rotations import matrix_to_rot6d, rot6d_to_matrix
+from chip_vla.runtime.zmq_req import ReqSocket
 
 TASK_KEY = "annotation.human.action.task_description"
 
@@ -87,29 +88,15 @@ class Gr00tClient:
 
     def __init__(self, host: str = "localhost", port: int = 5555, timeout_ms: int = 15000,
                  api_token: str | None = None) -> None:
-        import zmq
-
         self.host, self.port, self.timeout_ms, self.api_token = host, port, timeout_ms, api_token
-        self.ctx = zmq.Context()
-        self.sock = None
-        self.reconnects = 0
-        self._connect()
+        self._req = ReqSocket(f"tcp://{host}:{port}")
 
-    def _connect(self) -> None:
-        import zmq
-
-        if self.sock is not None:
-            self.sock.close(0)
-            self.reconnects += 1
-        self.sock = self.ctx.socket(zmq.REQ)
-        self.sock.setsockopt(zmq.LINGER, 0)
-        self.sock.connect(f"tcp://{self.host}:{self.port}")
+    @property
+    def reconnects(self) -> int:
+        return self._req.reconnects
 
     def close(self) -> None:
-        if self.sock is not None:
-            self.sock.close(0)
-            self.sock = None
-        self.ctx.term()
+        self._req.close()
 
     def call_endpoint(self, endpoint: str, data: dict | None = None, requires_input: bool = True) -> Any:
         request: dict[str, Any] = {"endpoint": endpoint}
@@ -117,12 +104,11 @@ class Gr00tClient:
             request["data"] = data
         if self.api_token:
             request["api_token"] = self.api_token
-        self.sock.send(to_bytes(request))
-        if not self.sock.poll(self.timeout_ms):
-            self._connect()
+        raw = self._req.request(to_bytes(request), self.timeout_ms)
+        if raw is None:
             raise Gr00tTimeoutError(f"no reply from the GR00T server at tcp://{self.host}:{self.port} within "
                                     f"{self.timeout_ms} ms ({endpoint}); reconnecting")
-        response = from_bytes(self.sock.recv())
+        response = from_bytes(raw)
         if isinstance(response, dict) and "error" in response:
             raise Gr00tServerError(f"GR00T server error: {response['error']}")
         return response

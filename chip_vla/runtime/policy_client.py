@@ -23,6 +23,7 @@ import numpy as np
 from chip_vla.constants import CHUNK
 from chip_vla.runtime import msgpack_codec
 from chip_vla.runtime.policy_protocol import PROTOCOL_VERSION, Schema, SchemaError, check_actions
+from chip_vla.runtime.zmq_req import ReqSocket
 
 
 class PolicyClientError(RuntimeError):
@@ -47,43 +48,29 @@ class PolicyClient:
     """REQ client of a :class:`~chip_vla.runtime.policy_server.PolicyServer` at ``endpoint`` (tcp://host:port)."""
 
     def __init__(self, endpoint: str, timeout_s: float = 2.0, schema: Schema | None = None) -> None:
-        import zmq
-
         self.endpoint = endpoint
         self.timeout_s = timeout_s
-        self.ctx = zmq.Context()
         self._ids = itertools.count(1)
-        self.sock = None
-        self.reconnects = 0
-        self._connect()
+        self._req = ReqSocket(endpoint)
         self._schema = schema
 
-    def _connect(self) -> None:
-        import zmq
-
-        if self.sock is not None:
-            self.sock.close(0)
-            self.reconnects += 1
-        self.sock = self.ctx.socket(zmq.REQ)
-        self.sock.setsockopt(zmq.LINGER, 0)
-        self.sock.connect(self.endpoint)
+    @property
+    def reconnects(self) -> int:
+        return self._req.reconnects
 
     def close(self) -> None:
-        if self.sock is not None:
-            self.sock.close(0)
-            self.sock = None
-        self.ctx.term()
+        self._req.close()
 
     def call(self, endpoint: str, **fields: Any) -> dict[str, Any]:
         """Send one request and return the (validated envelope of the) reply."""
         req_id = next(self._ids)
-        self.sock.send(msgpack_codec.pack({"v": PROTOCOL_VERSION, "id": req_id, "endpoint": endpoint, **fields}))
-        if not self.sock.poll(int(1000 * self.timeout_s)):
-            self._connect()
+        raw = self._req.request(msgpack_codec.pack({"v": PROTOCOL_VERSION, "id": req_id, "endpoint": endpoint,
+                                                    **fields}), int(1000 * self.timeout_s))
+        if raw is None:
             raise PolicyTimeoutError(f"no reply from the policy server at {self.endpoint} within "
                                      f"{self.timeout_s:.2f} s ({endpoint}); reconnecting")
         try:
-            reply = msgpack_codec.unpack(self.sock.recv())
+            reply = msgpack_codec.unpack(raw)
         except msgpack_codec.CodecError as e:
             raise PolicySchemaError(f"reply from {self.endpoint} is not a protocol message: {e}") from None
         if not isinstance(reply, dict) or reply.get("v") != PROTOCOL_VERSION:
