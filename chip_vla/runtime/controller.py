@@ -36,8 +36,8 @@ from chip_vla.layout import COMPLIANCE_MAX, COMPLIANCE_MIN
 from chip_vla.runtime.g1 import G1Model
 from chip_vla.runtime.kinematics import (
     ARMS,
-    LEGS,
     LEFT_LEG,
+    LEGS,
     RIGHT_LEG,
     WAIST,
     WRISTS,
@@ -152,10 +152,9 @@ class ModelBasedController:
                    if "foot" in g1.model.geom(i).name and g1.model.geom_bodyid[i] > 0)
         self.foot_site_height = float(np.mean([d.site_xpos[i][2] for i in fs]) - sole)
         self.planner = LowerBodyPlanner(self.cfg.planner, self.foot_site_height)
-        self.kp_motor = np.array([m.kp for m in g1.motors])
-        self.kd_motor = np.array([m.kd for m in g1.motors])
         self.effort = np.array([m.effort_limit for m in g1.motors])
-        self.shoulder_r = None
+        # reach is measured from the shoulders of the current reference (they move with the waist)
+        self._shoulder_bodies = [g1.body(f"{s}_shoulder_pitch_link") for s in ("left", "right")]
         self.diag: ControllerDiagnostics | None = None
         self._q_ref_prev: np.ndarray | None = None
         self._dq_ref_prev = np.zeros(29)
@@ -187,8 +186,6 @@ class ModelBasedController:
             p, _ = self.ik.pose_r(self.ik.site[name])
             self._damper_target[k] = p
             self._prev_cmd_wrist[k] = p
-        sh = [self.g1.body(f"{s}_shoulder_pitch_link") for s in ("left", "right")]
-        self.shoulder_r = np.stack([self.ik.d.xpos[b].copy() for b in sh])
 
     def current_targets(self) -> ThreePoint:
         """The 3-point poses of the reference (root frame): a hold target after reset."""
@@ -212,11 +209,11 @@ class ModelBasedController:
         out.pos[0] = hp
         for k in range(2):
             p = np.minimum(np.maximum(out.pos[1 + k], self._reach_lo), self._reach_hi)
-            if self.shoulder_r is not None:
-                v = p - self.shoulder_r[k]
-                n = float(np.linalg.norm(v))
-                if n > r.max_reach:
-                    p = self.shoulder_r[k] + v * (r.max_reach / n)
+            shoulder = self.ik.d.xpos[self._shoulder_bodies[k]]  # root frame (the IK's pelvis is the origin)
+            v = p - shoulder
+            n = float(np.linalg.norm(v))
+            if n > r.max_reach:
+                p = shoulder + v * (r.max_reach / n)
             clipped[1 + k] = bool(np.any(np.abs(p - out.pos[1 + k]) > 1e-9))
             out.pos[1 + k] = p
         return out, clipped
