@@ -25,6 +25,7 @@ COMMANDS: dict[str, str] = {
     "export": "chip_vla.data.cli_export",
     "inspect": "chip_vla.data.cli_inspect",
     "view": "chip_vla.data.cli_view",
+    "teleop": "chip_vla.teleop.cli_teleop",
     # model
     "finetune": "chip_vla.model.cli_finetune",
     "export-onnx": "chip_vla.model.cli_export_onnx",
