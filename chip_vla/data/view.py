@@ -51,30 +51,51 @@ def view_episode(root: Path | str, episode: int, out: Path | str, *, max_frames:
         doc += [f"success: {rec_meta.success}", f"seed: {rec_meta.seed}", f"assists: {rec_meta.assists}",
                 f"info: {rec_meta.info}"]
     rec.log("episode", rr.TextDocument("\n\n".join(doc), media_type="text/markdown"), static=True)
-    for kind in ("target", "measured"):
-        for p in layout.POINTS:
-            rec.log(f"root/{kind}/{p}", rr.TransformAxes3D(0.08 if kind == "target" else 0.05), static=True)
+    log_static_axes(rec)
     action, state = cols[C.ACTION], cols[C.OBS_STATE]
     for t in range(n):
         rec.set_time("frame", sequence=t)
         rec.set_time("time", duration=t / reader.fps)
-        for cam, img in images.items():
-            rec.log(f"cameras/{cam}", rr.Image(img[t]))
-        for p in layout.POINTS:
-            for kind, vec, off in (("target", action, 0), ("measured", state, layout.STATE_POSES.start)):
-                block = vec[t, layout.pose_slice(p, off)]
-                R = rotations.rot6d_to_matrix(block[3:9], strict=False)
-                rec.log(f"root/{kind}/{p}", rr.Transform3D(translation=block[:3], mat3x3=R))
-        for i, hand in enumerate(layout.HANDS):
-            rec.log(f"plots/compliance/{hand}", rr.Scalars(action[t, layout.ACTION_COMPLIANCE.start + i]))
-            rec.log(f"plots/closure/{hand}", rr.Scalars(action[t, layout.ACTION_HANDS.start + i]))
-            if C.CONTACT_FORCE in cols:
-                rec.log(f"plots/contact_force/{hand}", rr.Scalars(cols[C.CONTACT_FORCE][t, i]))
-        for name in ("base.vx", "base.vy", "base.yaw_rate", "base.height"):
-            rec.log(f"plots/base/{name.removeprefix('base.')}", rr.Scalars(action[t, layout.ACTION[name]]))
-        if C.ASSISTS in cols:
-            for i, a in enumerate(F.ASSIST_NAMES):
-                rec.log(f"plots/assists/{a}", rr.Scalars(float(np.asarray(cols[C.ASSISTS])[t, i])))
+        log_frame(rec, action[t], state[t], images={cam: img[t] for cam, img in images.items()},
+                  contact_force=cols[C.CONTACT_FORCE][t] if C.CONTACT_FORCE in cols else None,
+                  assists=np.asarray(cols[C.ASSISTS])[t] if C.ASSISTS in cols else None)
     rec.flush()
     rec.disconnect()
     return out
+
+
+def log_static_axes(rec) -> None:
+    """Axis glyphs for the target (long) and measured (short) 3-point frames under ``root/``."""
+    import rerun as rr
+
+    for kind in ("target", "measured"):
+        for p in layout.POINTS:
+            rec.log(f"root/{kind}/{p}", rr.TransformAxes3D(0.08 if kind == "target" else 0.05), static=True)
+
+
+def log_frame(rec, action: np.ndarray, state: np.ndarray, images: dict[str, np.ndarray] | None = None,
+              contact_force: np.ndarray | None = None, assists: np.ndarray | None = None) -> None:
+    """Log one step at the recording's current time: cameras, 3-point target/measured frames, plots.
+
+    action: (35,) layout.ACTION_NAMES; state: (58,) layout.STATE_NAMES; images: camera -> (H, W, 3);
+    contact_force: (2,) per hand [N]; assists: (2,) features.ASSIST_NAMES on/off.
+    """
+    import rerun as rr
+
+    for cam, img in (images or {}).items():
+        rec.log(f"cameras/{cam}", rr.Image(img))
+    for p in layout.POINTS:
+        for kind, vec, off in (("target", action, 0), ("measured", state, layout.STATE_POSES.start)):
+            block = vec[layout.pose_slice(p, off)]
+            R = rotations.rot6d_to_matrix(block[3:9], strict=False)
+            rec.log(f"root/{kind}/{p}", rr.Transform3D(translation=block[:3], mat3x3=R))
+    for i, hand in enumerate(layout.HANDS):
+        rec.log(f"plots/compliance/{hand}", rr.Scalars(float(action[layout.ACTION_COMPLIANCE.start + i])))
+        rec.log(f"plots/closure/{hand}", rr.Scalars(float(action[layout.ACTION_HANDS.start + i])))
+        if contact_force is not None:
+            rec.log(f"plots/contact_force/{hand}", rr.Scalars(float(contact_force[i])))
+    for name in ("base.vx", "base.vy", "base.yaw_rate", "base.height"):
+        rec.log(f"plots/base/{name.removeprefix('base.')}", rr.Scalars(float(action[layout.ACTION[name]])))
+    if assists is not None:
+        for i, a in enumerate(F.ASSIST_NAMES):
+            rec.log(f"plots/assists/{a}", rr.Scalars(float(assists[i])))

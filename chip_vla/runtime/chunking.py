@@ -89,6 +89,13 @@ class ChunkExecutor:
         self._plans = self._plans[-keep:]
         return True
 
+    def skip(self, t0: float, why: str) -> None:
+        """No prediction at ``t0`` (the policy failed or timed out): keep the plan, ask again after a horizon."""
+        self._next_query_t = t0 + self.cfg.n_action_steps * self.cfg.policy_dt
+        self.rejected += 1
+        self.rejections.append(f"t={t0:.2f}s: {why}")
+        log.warning("no policy prediction at t=%.2f s: %s (holding the last valid targets)", t0, why)
+
     def _value(self, t0: float, chunk: np.ndarray, t: float) -> np.ndarray | None:
         c = self.cfg
         u = (t - t0) / c.policy_dt

@@ -230,7 +230,7 @@ class ReferenceIK:
                 active[ch] = not (still and self._last_err[ch] < 1e-6)
             if active[ch]:  # remember the target this chain was last solved for
                 self._last_targets[ch] = (np.array(tvec[2 * ch], copy=True), np.array(tvec[2 * ch + 1], copy=True))
-        for it in range(c.iterations):
+        for _it in range(c.iterations):
             dq = np.zeros(29)
             err = [0.0] * 5
             if active[0]:

@@ -92,7 +92,6 @@ class G1Sim:
 
     def proprio(self) -> Proprio:
         d = self.d
-        R = d.xmat[self.g1.root_body].reshape(3, 3)
         return Proprio(q=d.qpos[self.g1.joint_qpos].copy(), dq=d.qvel[self.g1.joint_dof].copy(),
                        base_pos=d.qpos[0:3].copy(), base_quat=d.qpos[3:7].copy(),
                        base_linvel=d.qvel[0:3].copy(), base_angvel=d.qvel[3:6].copy(), time=float(d.time))

@@ -131,13 +131,23 @@ class TaskEnv:
             g = np.maximum(g, (self.last_contact > BOX_GRASP_FORCE_N).astype(float))
         return g
 
+    def render_stereo(self) -> dict[str, np.ndarray]:
+        """The head-camera pair now, {'left', 'right'}: (H, W, 3) uint8 (renderer made on first use).
+
+        For action sources that look only every few steps (a chunked policy): the env then runs
+        with ``render=False`` and the pair is rendered only when asked for.
+        """
+        if self.renderer is None:
+            from chip_vla.runtime.render import StereoRenderer
+
+            self.renderer = StereoRenderer(self.g1)
+        left, right = self.renderer.stereo(self.d)
+        return {"left": left, "right": right}
+
     def observation(self) -> Observation:
         pr = self.sim.proprio()
         state = np.concatenate([pr.q, self.sim.three_point_vector(), self.grasp_state()])
-        imgs = {}
-        if self.render:
-            left, right = self.renderer.stereo(self.d)
-            imgs = {"left": left, "right": right}
+        imgs = self.render_stereo() if self.render else {}
         return Observation(state=state, time_s=self.time_s, instruction=self.spec.instruction, images=imgs)
 
     # ------------------------------------------------------------------ contacts

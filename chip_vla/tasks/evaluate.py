@@ -32,6 +32,7 @@ class TrialConfig:
     seed: int
     episode_ix: int
     video_path: str | None = None
+    rrd_path: str | None = None  # rerun recording of the trial
     render: bool = False  # render the stereo pair each step even if the policy does not need it
     progress: bool = False
     time_limit_s: float | None = None  # override (tests: short episodes)
@@ -50,6 +51,7 @@ def run_trial(cfg: TrialConfig) -> EpisodeResult:
     obs = env.reset(cfg.seed)
     policy.reset(env, cfg.seed)
     writer, renderer = _video(cfg, env)
+    rrd = _rrd(cfg)
     bar = _bar(cfg, task)
     rewards: list[float] = []
     mode, reason, success = None, None, False
@@ -61,6 +63,8 @@ def run_trial(cfg: TrialConfig) -> EpisodeResult:
             except Exception as e:  # noqa: BLE001 - a policy bug fails the trial, not the evaluation
                 mode, reason = "policy_error", f"step {env.steps}: {type(e).__name__}: {e}"
                 break
+            if rrd is not None:
+                _log_rrd(rrd, env, policy, obs, action)
             res = env.step(action)
             rewards.append(res.reward)
             assist_s += env.substeps * env.loop.control_dt * float(env.sim.assist_active)
@@ -74,6 +78,9 @@ def run_trial(cfg: TrialConfig) -> EpisodeResult:
                 success, mode, reason = res.success, res.failure_mode, res.reason
                 break
     finally:
+        if rrd is not None:
+            rrd.flush()
+            rrd.disconnect()
         if writer is not None:
             writer.close()
         if renderer is not None:
@@ -91,7 +98,38 @@ def run_trial(cfg: TrialConfig) -> EpisodeResult:
         ink_total=ink.n_cells if ink else 0, ink_left=ink.n_left if ink else 0,
         ink_visibility=asdict(env.ink_visibility) if getattr(env, "ink_visibility", None) else None,
         grasp_events=tuple(asdict(e) for e in env.grasp.state.events), base_assist_active_s=round(assist_s, 3),
-        layout=_plain(env.scene.layout_dict()), wall_s=round(time.perf_counter() - t0, 3), video=cfg.video_path)
+        layout=_plain(env.scene.layout_dict()), wall_s=round(time.perf_counter() - t0, 3), video=cfg.video_path,
+        rrd=cfg.rrd_path, policy=getattr(policy, "stats", None), policy_latency_ms=getattr(policy, "latency", None))
+
+
+def _rrd(cfg: TrialConfig):
+    if not cfg.rrd_path:
+        return None
+    import rerun as rr
+
+    from chip_vla.data.view import log_static_axes
+
+    Path(cfg.rrd_path).parent.mkdir(parents=True, exist_ok=True)
+    rec = rr.RecordingStream("chip_vla_rollout")
+    rec.save(cfg.rrd_path)
+    rec.log("episode", rr.TextDocument(f"# {cfg.task.id} seed {cfg.seed}\n\npolicy: {cfg.policy.name}",
+                                       media_type="text/markdown"), static=True)
+    log_static_axes(rec)
+    return rec
+
+
+def _log_rrd(rec, env, policy, obs, action) -> None:
+    """One 20 Hz step: the observation's cameras (when rendered), targets vs measured, 1/k, forces."""
+    from chip_vla.data.view import log_frame
+
+    rec.set_time("frame", sequence=env.steps)
+    rec.set_time("time", duration=env.time_s)
+    images = obs.images
+    if not images and getattr(policy, "last_query_step", -1) == env.steps:  # a runner rendered for this query
+        images = policy.last_images
+    assists = np.array([float(env.sim.assist_active), float(any(h is not None for h in env.grasp.state.held))])
+    log_frame(rec, np.asarray(action, float), obs.state, images=images, contact_force=env.last_contact,
+              assists=assists)
 
 
 def _plain(d: dict) -> dict:
@@ -143,14 +181,35 @@ def _trial_safe(cfg: TrialConfig) -> EpisodeResult:
                              mean_contact_force_n=(0.0, 0.0))
 
 
+def preflight(policy: PolicySpec, task: TaskSpec) -> None:
+    """Fail before the first trial if a learned policy cannot run ``task`` (layout, cameras, instruction).
+
+    Raises :class:`chip_vla.runtime.rollout.RolloutError` (or the checkpoint's own load error).
+    """
+    if policy.kind not in ("checkpoint", "server"):
+        return
+    from chip_vla.runtime.rollout import check_schema, open_source
+
+    source, schema, name = open_source(policy.checkpoint if policy.kind == "checkpoint" else None,
+                                       policy.server if policy.kind == "server" else None, policy.device,
+                                       policy.timeout_s)
+    try:
+        check_schema(schema, task.instruction, task.id, name, policy.allow_unseen_task)
+    finally:
+        if hasattr(source, "close"):
+            source.close()
+
+
 def run_eval(task: TaskSpec, policy: PolicySpec, trials: int = 20, seed: int = 0, workers: int = 1,
              out_dir: str | Path | None = None, video: bool = False, progress: bool = False,
-             time_limit_s: float | None = None, plot: bool = True) -> EvalInfo:
+             time_limit_s: float | None = None, plot: bool = True, rrd: bool = False) -> EvalInfo:
     """Run ``trials`` seeded episodes; writes ``eval_info.json`` (+ summary PNG, videos) to ``out_dir``."""
     t0 = time.perf_counter()
     out = Path(out_dir) if out_dir is not None else None
+    preflight(policy, task)
     cfgs = [TrialConfig(task=task, policy=policy, seed=seed + i, episode_ix=i, progress=progress,
                         video_path=str(out / "videos" / f"episode_{i:03d}_seed_{seed + i}.mp4") if video and out else None,
+                        rrd_path=str(out / "rrd" / f"episode_{i:03d}_seed_{seed + i}.rrd") if rrd and out else None,
                         time_limit_s=time_limit_s) for i in range(trials)]
     results = _map(cfgs, workers, progress)
     eps = sorted(results, key=lambda e: e.episode_ix)

@@ -1,49 +1,55 @@
-"""Action sources for evaluation: the scripted teleoperator now, a learned checkpoint later.
+"""Action sources for evaluation: the scripted teleoperator, a learned policy, any importable source.
 
-A policy has ``needs_images`` (render the stereo pair into observations), ``reset(env, seed)`` and
-``select_action(obs) -> (35,)``. :class:`PolicySpec` is the picklable description a worker process
-turns into a policy with :func:`make_policy` (one policy and one sim per process).
+A policy has ``needs_images`` (render the stereo pair into every observation), ``reset(env, seed)``
+and ``select_action(obs) -> (35,)``. :class:`PolicySpec` is the picklable description a worker
+process turns into a policy with :func:`make_policy` (one policy and one sim per process).
 
-``import``: any factory ``module:attr`` called with the task spec (custom action sources, tests).
-
-``checkpoint``: :class:`CheckpointPolicy` adapts a :class:`chip_vla.model.modeling_chip_vla.ChipVLAPolicy`
-(``chip_vla.model.checkpoint.load_policy``) to the env's observations — images resized to the
-model's ``image_size``, (n_cam, 3, h, w) uint8 in the model's camera order, the 58-float state and
-the task's instruction; it queues chunks as the model's ``select_action`` does (``n_action_steps``).
+* ``expert``: the privileged scripted teleoperator of the task (``compliance`` fixes its 1/k).
+* ``checkpoint``: a fine-tuned chip_vla checkpoint / run directory (torch) or ``.onnx`` export,
+  run by :class:`chip_vla.runtime.rollout.PolicyRunner` (chunks every ``n_action_steps``, cameras
+  rendered only at queries, optional temporal ensembling, ``compliance`` overrides its 1/k).
+* ``server``: the same runner with the chunks from a policy server (``tcp://host:port`` for
+  ``chip-vla serve``, ``gr00t://host:port`` for Isaac-GR00T's inference service).
+* ``import``: any factory ``module:attr`` called with the task spec (custom action sources, tests).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
-from chip_vla.tasks.errors import TaskError
 from chip_vla.tasks.spec import TaskSpec
 
-POLICY_KINDS = ("expert", "checkpoint", "import")
+POLICY_KINDS = ("expert", "checkpoint", "server", "import")
 
 
 @dataclass(frozen=True)
 class PolicySpec:
-    kind: str = "expert"  # 'expert' | 'checkpoint' | 'import'
-    checkpoint: str | None = None  # checkpoint / run directory for kind 'checkpoint'
+    kind: str = "expert"  # 'expert' | 'checkpoint' | 'server' | 'import'
+    checkpoint: str | None = None  # kind 'checkpoint': run / checkpoint directory or .onnx file
+    server: str | None = None  # kind 'server': tcp://host:port (chip-vla serve) or gr00t://host:port
     target: str | None = None  # kind 'import': "package.module:Factory", called with the task spec
-    compliance: tuple[float, float] | None = None  # expert only: fixed 1/k per hand (ablations)
-    device: str = "cpu"
+    compliance: tuple[float, float] | None = None  # fixed 1/k per hand [m/N] replacing the policy's (ablations)
+    device: str = "cpu"  # torch device of a checkpoint
+    n_action_steps: int | None = None  # learned policies: steps executed per query (None: the policy's)
+    ensemble_k: float | None = None  # learned policies: temporal ensembling exp(-k * age) (None: off)
+    allow_unseen_task: bool = False  # learned policies: run a task the checkpoint was not trained on
+    timeout_s: float = 2.0  # kind 'server': reply timeout [s]
 
     def __post_init__(self) -> None:
         if self.kind not in POLICY_KINDS:
             raise ValueError(f"PolicySpec.kind must be one of {', '.join(POLICY_KINDS)}, got {self.kind!r}")
         if self.kind == "checkpoint" and not self.checkpoint:
             raise ValueError("PolicySpec.checkpoint is required for kind 'checkpoint' (--checkpoint PATH)")
+        if self.kind == "server" and not self.server:
+            raise ValueError("PolicySpec.server is required for kind 'server' (--policy-server tcp://host:port)")
         if self.kind == "import" and (not self.target or ":" not in self.target):
             raise ValueError(f"PolicySpec.target must be 'module:Factory' for kind 'import', got {self.target!r}")
 
     @property
     def name(self) -> str:
-        if self.kind == "checkpoint":
-            return f"checkpoint:{self.checkpoint}"
+        if self.kind in ("checkpoint", "server"):
+            base = f"checkpoint:{self.checkpoint}" if self.kind == "checkpoint" else f"server:{self.server}"
+            return base if self.compliance is None else f"{base}(1/k={self.compliance[0]:g},{self.compliance[1]:g})"
         if self.kind == "import":
             return f"import:{self.target}"
         return "expert" if self.compliance is None else f"expert(1/k={self.compliance[0]:g},{self.compliance[1]:g})"
@@ -61,40 +67,6 @@ def make_expert(spec: TaskSpec, compliance: tuple[float, float] | None = None):
     return cls(spec, compliance)
 
 
-class CheckpointPolicy:
-    """A learned chip_vla policy behind the evaluation interface (see module doc)."""
-
-    needs_images = True
-
-    def __init__(self, path: str, device: str = "cpu"):
-        from chip_vla.model.checkpoint import load_policy
-
-        self.model = load_policy(path, device)
-        self.cfg = self.model.config
-        self.name = f"checkpoint:{path}"
-
-    def reset(self, env, seed: int) -> None:
-        import torch
-
-        torch.manual_seed(int(seed))
-        self.model.reset()
-
-    def select_action(self, obs) -> np.ndarray:
-        import cv2
-
-        from chip_vla.constants import BATCH_IMAGES, BATCH_INSTRUCTION, BATCH_STATE
-
-        s = self.cfg.image_size
-        missing = [c for c in self.cfg.cameras if c not in obs.images]
-        if missing:
-            raise TaskError(f"observation has no image for camera(s) {missing}; it has {sorted(obs.images)}")
-        imgs = np.stack([cv2.resize(obs.images[c], (s, s), interpolation=cv2.INTER_AREA).transpose(2, 0, 1)
-                         for c in self.cfg.cameras])  # (n_cam, 3, s, s) uint8
-        a = self.model.select_action({BATCH_IMAGES: imgs, BATCH_STATE: obs.state.astype(np.float32),
-                                      BATCH_INSTRUCTION: obs.instruction})
-        return np.asarray(a.detach().cpu().numpy() if hasattr(a, "detach") else a, dtype=np.float64).reshape(-1)
-
-
 def make_policy(p: PolicySpec, task: TaskSpec):
     if p.kind == "expert":
         return make_expert(task, p.compliance)
@@ -103,4 +75,10 @@ def make_policy(p: PolicySpec, task: TaskSpec):
 
         mod, attr = p.target.split(":", 1)  # type: ignore[union-attr]
         return getattr(importlib.import_module(mod), attr)(task)
-    return CheckpointPolicy(p.checkpoint, p.device)  # type: ignore[arg-type]
+    from chip_vla.runtime.rollout import RunnerConfig, make_runner
+
+    cfg = RunnerConfig(n_action_steps=p.n_action_steps, ensemble_k=p.ensemble_k, compliance_override=p.compliance,
+                       allow_unseen_task=p.allow_unseen_task)
+    return make_runner(checkpoint=p.checkpoint if p.kind == "checkpoint" else None,
+                       server=p.server if p.kind == "server" else None, config=cfg, device=p.device,
+                       timeout_s=p.timeout_s)

@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 # Fields that depend on the machine, not on the seed (excluded from reproducibility comparisons).
-TIMING_FIELDS = ("wall_s", "video")
+TIMING_FIELDS = ("wall_s", "video", "rrd", "policy_latency_ms")
 
 
 @dataclass(frozen=True)
@@ -41,6 +41,9 @@ class EpisodeResult:
     layout: dict = field(default_factory=dict)  # the seeded scene (sizes, masses, start pose)
     wall_s: float = 0.0
     video: str | None = None
+    rrd: str | None = None  # rerun recording of the trial (targets, compliance, contact forces)
+    policy: dict | None = None  # learned policies: queries, rejected / failed predictions, chunk options
+    policy_latency_ms: dict | None = None  # learned policies: query latency p50 / p95 / max [ms]
 
     def comparable(self) -> dict:
         """Everything but the timing fields: equal for the same seed on any worker."""

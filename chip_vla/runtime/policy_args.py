@@ -1,0 +1,43 @@
+"""Command-line options that choose an action source, shared by ``chip-vla eval`` and ``chip-vla rollout``."""
+
+from __future__ import annotations
+
+import argparse
+
+from chip_vla.tasks.policy import PolicySpec
+
+
+def add_policy_arguments(p: argparse.ArgumentParser) -> None:
+    """--policy / --checkpoint / --policy-server and the runner's chunk and compliance options."""
+    g = p.add_argument_group("action source")
+    g.add_argument("--policy", default=None, choices=("expert", "checkpoint", "server"),
+                   help="action source (default: checkpoint with --checkpoint, server with --policy-server, "
+                        "else the scripted expert)")
+    g.add_argument("--checkpoint", default=None,
+                   help="fine-tuned run / checkpoint directory (runs/NAME) or an .onnx export")
+    g.add_argument("--policy-server", default=None, metavar="URL",
+                   help="tcp://host:port of `chip-vla serve`, or gr00t://host:port of Isaac-GR00T's inference service")
+    g.add_argument("--server-timeout", type=float, default=2.0, help="policy server reply timeout [s]")
+    g.add_argument("--n-action-steps", type=int, default=None,
+                   help="policy steps executed per query (default: the checkpoint's, 8 of the 16-step chunk)")
+    g.add_argument("--ensemble-k", type=float, default=None,
+                   help="temporal ensembling of overlapping chunks, weight exp(-k * age) (default: off)")
+    g.add_argument("--compliance-override", "--compliance", dest="compliance", type=float, nargs=2, default=None,
+                   metavar=("LEFT", "RIGHT"),
+                   help="fixed 1/k per hand [m/N] replacing the policy's (or the expert's) choice, for ablations")
+    g.add_argument("--allow-unseen-task", action="store_true",
+                   help="run a task whose instruction the checkpoint was not trained on")
+    g.add_argument("--device", default="cpu", help="torch device of a checkpoint policy")
+
+
+def policy_spec_from_args(args: argparse.Namespace) -> PolicySpec:
+    """The :class:`PolicySpec` the options describe; ValueError with the option to fix."""
+    kind = args.policy or ("checkpoint" if args.checkpoint else "server" if args.policy_server else "expert")
+    if kind == "expert" and (args.checkpoint or args.policy_server):
+        raise ValueError("--policy expert takes no --checkpoint / --policy-server")
+    if args.checkpoint and args.policy_server:
+        raise ValueError("give either --checkpoint or --policy-server, not both")
+    return PolicySpec(kind=kind, checkpoint=args.checkpoint, server=args.policy_server, device=args.device,
+                      compliance=tuple(args.compliance) if args.compliance else None,
+                      n_action_steps=args.n_action_steps, ensemble_k=args.ensemble_k,
+                      allow_unseen_task=args.allow_unseen_task, timeout_s=args.server_timeout)
