@@ -1,0 +1,442 @@
+"""The teleop loop: a task's sim stepped at 20 Hz with the operator's command, episodes recorded as keyed.
+
+Each :meth:`TeleopSession.tick` (one 20 Hz step):
+
+1. reads the keys pressed since the last tick and applies them (operator commands change the
+   :class:`~chip_vla.teleop.operator.OperatorState`; session commands start / stop / discard an
+   episode, reset the scene, show help, quit; an unknown key is reported and ignored);
+2. drains the stream, if any: a new valid message sets targets / compliance / base, a held fresh one
+   keeps steering the base toward its facing, a stale stream zeroes the base velocities;
+3. records the frame (the observation the action is chosen from, the action, contact forces,
+   assists — what ``chip-vla collect`` records) when an episode is being recorded;
+4. steps the :class:`~chip_vla.tasks.env.TaskEnv` with the 35-float action;
+5. ends the episode when the task ends it (success, failure, time limit): it is saved with the
+   evaluator's verdict and the next scene is set up;
+6. writes the status line (targets, 1/k per hand, closure, contact force, task progress, base).
+
+Starting an episode resets the scene to the recorder's next seed (``seed + attempt``), so every
+recorded episode starts from its seeded layout. Stopping saves it (success = the evaluator's
+verdict so far); discarding drops it; quitting discards an episode in progress.
+:meth:`TeleopSession.run` repeats ticks, paced to real time unless ``realtime=False``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol, TextIO
+
+import numpy as np
+
+from chip_vla.constants import FPS
+from chip_vla.data.source import EpisodeResult, EpisodeSpec, Frame
+from chip_vla.teleop.errors import UnknownKeyError
+from chip_vla.teleop.keymap import KeyMap, default_keymap
+from chip_vla.teleop.operator import OperatorState, TeleopConfig
+from chip_vla.teleop.stream import StreamConfig, StreamInput, message_to_command
+
+_SESSION_COMMANDS = ("episode_toggle", "episode_discard", "reset_scene", "help", "quit")
+
+
+class KeySource(Protocol):
+    def read(self, timeout_s: float = 0.0) -> list[str]: ...
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """One teleop session."""
+
+    task_id: str  # tasks/<id>.toml
+    # --- scenes and episodes
+    seed: int = 0  # episode seeds are seed + attempt (the recorder's attempt counter)
+    time_limit_s: float | None = None  # override the task's episode time limit [s]
+    max_episodes: int | None = None  # end the session after this many saved episodes
+    max_session_s: float | None = None  # end the session after this much simulated time [s]
+    # --- recording
+    record_dir: Path | None = None  # LeRobot v3.0 dataset to record into; None: practice only
+    append: bool = False  # add episodes to an existing dataset of the same task in record_dir
+    image_size: tuple[int, int] = (128, 128)  # (H, W) of the recorded head-camera images [px]
+    preview: bool = True  # write an mp4 per recorded episode
+    preview_dir: Path | None = None  # where the mp4s go; None: "<record_dir>.preview" beside the dataset
+    preview_every: int = 2  # one preview frame every this many 20 Hz steps
+    rrd: Path | None = None  # also log the session to this rerun .rrd file
+    # --- loop
+    realtime: bool = True  # pace ticks to 20 Hz of wall time (False: as fast as the sim runs)
+    status: bool = True  # write the status line to the output
+    teleop: TeleopConfig = field(default_factory=TeleopConfig)  # key step sizes and limits
+    stream: StreamConfig | None = None  # VR / external stream; None: keyboard only
+
+    def __post_init__(self) -> None:
+        if len(self.image_size) != 2 or min(self.image_size) < 32 or any(v % 2 for v in self.image_size):
+            raise ValueError(f"SessionConfig.image_size must be (H, W), even, >= 32 px, got {self.image_size}")
+        if self.preview_every < 1:
+            raise ValueError(f"SessionConfig.preview_every must be >= 1, got {self.preview_every}")
+        if self.append and self.record_dir is None:
+            raise ValueError("SessionConfig.append needs record_dir (--append goes with --record DIR)")
+
+    @property
+    def preview_root(self) -> Path | None:
+        if self.record_dir is None or not self.preview:
+            return None
+        rd = Path(self.record_dir)
+        return Path(self.preview_dir) if self.preview_dir is not None else rd.with_name(rd.name + ".preview")
+
+
+@dataclass(frozen=True)
+class SessionSummary:
+    """What a session did."""
+
+    episodes_saved: int
+    episodes_successful: int
+    episodes_discarded: int
+    ticks: int
+    sim_time_s: float
+    late_ticks: int  # realtime ticks that overran their 50 ms (the sim was slower than real time)
+    unknown_keys: int
+    stream_valid: int
+    stream_errors: int
+    record_dir: str | None
+    previews: tuple[str, ...] = ()
+
+
+class TeleopSession:
+    """See module doc. ``keys``: a key source (a :class:`~chip_vla.teleop.keyboard.TerminalKeys`);
+    ``out``: where the status line and messages go."""
+
+    def __init__(self, config: SessionConfig, keys: KeySource | None = None, out: TextIO | None = None,
+                 keymap: KeyMap | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+        self.config = config
+        self.keys = keys
+        self.out = out if out is not None else sys.stdout
+        self.keymap = keymap or default_keymap()
+        self.clock = clock
+        self.env = None
+        self.recorder = None
+        self.stream: StreamInput | None = None
+        self.operator: OperatorState | None = None
+        self.episode: EpisodeSpec | None = None
+        self.messages: list[str] = []  # every event message, in order
+        self.last_message = ""
+        self._quit = False
+        self._preview = None
+        self._previews: list[str] = []
+        self._rrd = None
+        self._stream_active = False
+        self._stream_valid_seen = self._stream_errors_seen = 0
+        self._practice_seed = config.seed
+        self.ticks = self.late_ticks = self.unknown_keys = 0
+        self.saved = self.successes = self.discarded = 0
+        self.sim_time_s = 0.0
+        self.progress = 0.0
+        self._episode_t0 = 0.0
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        """Open the recording (refusing a folder that holds another dataset), build the sim, the stream."""
+        from chip_vla.runtime.g1 import G1ModelConfig, StereoCameraConfig
+        from chip_vla.tasks import load_task
+        from chip_vla.tasks.env import TaskEnv
+
+        cfg = self.config
+        task = load_task(cfg.task_id)
+        if cfg.time_limit_s is not None:
+            task = dataclasses.replace(task, time_limit_s=float(cfg.time_limit_s))
+        self.task = task
+        if cfg.record_dir is not None:
+            from chip_vla.teleop.recording import open_recorder
+
+            self.recorder = open_recorder(cfg.record_dir, task.id, task.instruction, cfg.image_size,
+                                          append=cfg.append, seed=cfg.seed)
+        h, w = cfg.image_size
+        self.env = TaskEnv(task, G1ModelConfig(cameras=StereoCameraConfig(width=w, height=h)),
+                           render=cfg.record_dir is not None or cfg.rrd is not None)
+        if cfg.stream is not None:
+            self.stream = StreamInput(cfg.stream)
+        if cfg.rrd is not None:
+            from chip_vla.teleop.preview import RerunLog
+
+            self._rrd = RerunLog(Path(cfg.rrd))
+        self._reset_scene(self._next_seed())
+        self._say(f"{task.id}: {task.instruction!r} — press enter to start an episode, ? for keys, esc to quit"
+                  + (f"; recording into {self.recorder.root}" if self.recorder else " (not recording)"))
+
+    def close(self) -> None:
+        """Discard an episode in progress; write the dataset's stats; close sim, stream and previews."""
+        if self.episode is not None:
+            self._discard("session ended")
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
+        if self._rrd is not None:
+            self._rrd.close()
+            self._rrd = None
+        if self.stream is not None:
+            self.stream.close()
+            self.stream = None
+        if self.env is not None:
+            self.env.close()
+            self.env = None
+        if self.config.status and self.out.isatty():
+            self.out.write("\n")
+            self.out.flush()
+
+    def run(self) -> SessionSummary:
+        """Tick until quit (key, ``max_episodes``, ``max_session_s``) or Ctrl-C; paced to 20 Hz if realtime."""
+        if self.env is None:
+            self.start()
+        dt = 1.0 / FPS
+        try:
+            next_t = self.clock()
+            while self.tick():
+                if not self.config.realtime:
+                    continue
+                next_t += dt
+                delay = next_t - self.clock()
+                if delay > 0:
+                    time.sleep(delay)
+                else:
+                    self.late_ticks += 1
+                    if delay < -dt:  # do not try to catch up a backlog
+                        next_t = self.clock()
+        except KeyboardInterrupt:
+            self._say("interrupted (Ctrl-C)")
+        finally:
+            self.close()
+        return self.summary()
+
+    def summary(self) -> SessionSummary:
+        return SessionSummary(episodes_saved=self.saved, episodes_successful=self.successes,
+                              episodes_discarded=self.discarded, ticks=self.ticks, sim_time_s=round(self.sim_time_s, 3),
+                              late_ticks=self.late_ticks, unknown_keys=self.unknown_keys,
+                              stream_valid=self.stream.valid if self.stream else 0,
+                              stream_errors=self.stream.errors if self.stream else 0,
+                              record_dir=str(self.config.record_dir) if self.config.record_dir else None,
+                              previews=tuple(self._previews))
+
+    # ------------------------------------------------------------------ one step
+    def tick(self) -> bool:
+        """One 20 Hz step (module doc); False once the session should end."""
+        if self.env is None:
+            self.start()
+        if self._quit:
+            return False
+        for key in self.keys.read(0.0) if self.keys is not None else []:
+            self.handle_key(key)
+            if self._quit:
+                return False
+        self._apply_stream()
+        env, op = self.env, self.operator
+        action = op.to_action()
+        obs = self.obs
+        if self.episode is not None and self.recorder is not None:
+            assists = np.array([float(env.sim.assist_active), float(any(h is not None for h in env.grasp.state.held))])
+            self.recorder.add_frame(Frame(left=obs.images["left"], right=obs.images["right"], state=obs.state,
+                                          action=action, contact_force=env.last_contact, assists=assists))
+        if self._rrd is not None:
+            self._rrd.log(self.sim_time_s, obs.images, action, obs.state, env.last_contact,
+                          self.episode.index if self.episode else None)
+        res = env.step(action)
+        self.ticks += 1
+        self.sim_time_s += 1.0 / FPS
+        self.progress = float(res.reward)
+        self.obs = res.obs
+        if self._preview is not None:
+            self._preview.add(env, res.obs.images, self.status_line())
+        if res.done:
+            self._task_ended(res)
+        self._status()
+        cfg = self.config
+        if cfg.max_episodes is not None and self.saved >= cfg.max_episodes:
+            self._say(f"{self.saved} episode(s) saved: max_episodes reached")
+            self._quit = True
+        if cfg.max_session_s is not None and self.sim_time_s >= cfg.max_session_s - 1e-9:
+            self._say(f"{self.sim_time_s:.1f} s simulated: max_session_s reached")
+            self._quit = True
+        return not self._quit
+
+    # ------------------------------------------------------------------ keys
+    def handle_key(self, key: str) -> None:
+        """Apply one key (unknown keys are reported and ignored)."""
+        try:
+            b = self.keymap.lookup(key)
+        except UnknownKeyError as e:
+            self.unknown_keys += 1
+            self._say(str(e))
+            return
+        if b.command not in _SESSION_COMMANDS:
+            self.last_message = self.operator.apply(b)
+            return
+        if b.command == "episode_toggle":
+            self._end("operator") if self.episode is not None else self._begin()
+        elif b.command == "episode_discard":
+            if self.episode is None:
+                self._say("no episode in progress to discard")
+            else:
+                self._discard("discarded by the operator")
+        elif b.command == "reset_scene":
+            if self.episode is not None:
+                self._say("an episode is in progress: stop (enter) or discard (backspace) it before a scene reset")
+            else:
+                self._reset_scene(self._next_seed())
+                self._say(f"scene reset (seed {self.scene_seed})")
+        elif b.command == "help":
+            self._say("keys:\n" + self.keymap.describe())
+        elif b.command == "quit":
+            self._say("quit")
+            self._quit = True
+
+    # ------------------------------------------------------------------ stream
+    def _apply_stream(self) -> None:
+        s = self.stream
+        if s is None:
+            return
+        s.poll(0.0)
+        if s.errors > self._stream_errors_seen:
+            self._stream_errors_seen = s.errors
+            self._say(s.last_error or "stream message dropped")
+        new = s.valid > self._stream_valid_seen
+        self._stream_valid_seen = s.valid
+        if s.last is None:
+            return
+        if s.fresh:
+            R = self.env.d.xmat[self.env.g1.root_body].reshape(3, 3)
+            yaw = math.atan2(R[1, 0], R[0, 0])
+            cmd = message_to_command(s.last, yaw, self.operator.targets, s.config)
+            if new:
+                self.operator.set_from_stream(cmd)
+            else:  # held message: keep steering the base toward its facing
+                self.operator.set_from_stream(dataclasses.replace(cmd, targets=None, compliance=None))
+            if not self._stream_active:
+                self._say(f"stream active ({s.config.endpoint})")
+            self._stream_active = True
+        elif self._stream_active:
+            self.operator.stop_base()
+            self._stream_active = False
+            self._say(f"stream stale (no valid message for {s.config.timeout_s} s): base stopped, targets held")
+
+    # ------------------------------------------------------------------ episodes
+    def _next_seed(self) -> int:
+        if self.recorder is not None:
+            return int(self.recorder.next_spec.seed)
+        return self._practice_seed
+
+    def _reset_scene(self, seed: int) -> None:
+        self.scene_seed = seed
+        self.obs = self.env.reset(seed)
+        self.operator = OperatorState.from_env(self.env, self.config.teleop)
+        self.progress = 0.0
+
+    def _begin(self) -> None:
+        if self.recorder is not None:
+            spec = self.recorder.next_spec
+        else:
+            spec = EpisodeSpec(index=self.saved, attempt=self.saved + self.discarded, seed=self._practice_seed)
+        self._reset_scene(int(spec.seed))
+        self._episode_t0 = self.sim_time_s
+        if self.recorder is not None:
+            self.recorder.begin_episode(spec)
+            root = self.config.preview_root
+            if root is not None:
+                from chip_vla.teleop.preview import EpisodePreview
+
+                path = root / f"episode_{spec.index:06d}_attempt_{spec.attempt:04d}.mp4"
+                self._preview = EpisodePreview(path, FPS, self.config.preview_every)
+        self.episode = spec
+        self._say(f"episode {spec.index} started (seed {spec.seed})" + ("" if self.recorder else ", not recording"))
+
+    def _close_preview(self, keep: bool) -> None:
+        if self._preview is None:
+            return
+        self._preview.close()
+        if keep and self._preview.frames:
+            self._previews.append(str(self._preview.path))
+        else:
+            self._preview.path.unlink(missing_ok=True)
+        self._preview = None
+
+    def _info(self, ended_by: str, failure_mode: str | None, reason: str | None) -> dict:
+        env = self.env
+        return {"failure_mode": failure_mode, "reason": reason, "time_s": round(env.time_s, 3),
+                "seed": self.episode.seed, "policy": "teleop", "ended_by": ended_by,
+                "input": "stream" if self.stream is not None else "keyboard",
+                "peak_contact_force_n": [float(v) for v in env.contact_peak]}
+
+    def _end(self, ended_by: str, success: bool | None = None, failure_mode: str | None = None,
+             reason: str | None = None) -> None:
+        spec = self.episode
+        ok = bool(self.env.last_verdict.success if success is None else success)
+        if not ok and failure_mode is None and ended_by == "operator":
+            failure_mode = "stopped"
+        if self.recorder is not None:
+            rec = self.recorder.end_episode(EpisodeResult(success=ok, instruction=self.task.instruction,
+                                                          info=self._info(ended_by, failure_mode, reason)))
+            self._say(f"episode {rec.index} saved ({'success' if ok else 'failure: ' + str(failure_mode)}, "
+                      f"{rec.length} frames, seed {rec.seed})")
+        else:
+            self._say(f"episode {spec.index} ended ({'success' if ok else 'failure'}; not recorded)")
+        self.saved += 1
+        self.successes += ok
+        self._close_preview(keep=True)
+        self.episode = None
+        self._reset_scene(self._next_seed())
+
+    def _discard(self, why: str) -> None:
+        spec = self.episode
+        if self.recorder is not None:
+            self.recorder.discard_episode(count_attempt=True)
+        self.discarded += 1
+        self._close_preview(keep=False)
+        self.episode = None
+        self._say(f"episode {spec.index} {why}: nothing of it was kept")
+        if not self._quit and self.env is not None:
+            self._reset_scene(self._next_seed())
+
+    def _task_ended(self, res) -> None:
+        if self.episode is not None:
+            self._end("task", success=res.success, failure_mode=None if res.success else res.failure_mode,
+                      reason=res.reason)
+        else:  # practice between episodes: start over
+            self._say(f"practice scene ended ({'success' if res.success else res.failure_mode}); scene reset")
+            self._reset_scene(self._next_seed())
+
+    # ------------------------------------------------------------------ status
+    def status_line(self) -> str:
+        op, env = self.operator, self.env
+        p = op.targets.pos
+        rec = (f"REC ep {self.episode.index}" if self.recorder else f"EP {self.episode.index}") \
+            if self.episode is not None else "idle"
+        f = env.last_contact
+        t_ep = self.sim_time_s - self._episode_t0 if self.episode is not None else 0.0
+        parts = [f"{rec} {t_ep:5.1f}s", f"sel {op.selected_name}",
+                 "L ({:+.2f} {:+.2f} {:+.2f}) R ({:+.2f} {:+.2f} {:+.2f})".format(*p[1], *p[2]),
+                 f"1/k L {op.compliance[0]:.3f} R {op.compliance[1]:.3f}",
+                 f"grip L {op.hands[0]:.2f} R {op.hands[1]:.2f}",
+                 f"F L {f[0]:4.1f} R {f[1]:4.1f} N", f"progress {100 * self.progress:3.0f}%",
+                 f"base {op.base.vx:+.1f} {op.base.vy:+.1f} {op.base.yaw_rate:+.1f} h {op.base.height:.2f}"]
+        if self.stream is not None:
+            parts.append("stream " + ("on" if self._stream_active else "off"))
+        if self.last_message:
+            parts.append(self.last_message)
+        return " | ".join(parts)
+
+    def _status(self) -> None:
+        if not self.config.status:
+            return
+        if self.out.isatty():
+            self.out.write("\r\x1b[2K" + self.status_line()[:400])
+            self.out.flush()
+        elif self.ticks % FPS == 0:
+            self.out.write(self.status_line() + "\n")
+
+    def _say(self, msg: str) -> None:
+        self.messages.append(msg)
+        self.last_message = msg.splitlines()[0]
+        if self.config.status:
+            self.out.write(("\r\x1b[2K" if self.out.isatty() else "") + msg + "\n")
+            self.out.flush()
+
