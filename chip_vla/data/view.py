@@ -95,7 +95,7 @@ def log_frame(rec, action: np.ndarray, state: np.ndarray, images: dict[str, np.n
         if contact_force is not None:
             rec.log(f"plots/contact_force/{hand}", rr.Scalars(float(contact_force[i])))
     for name in ("base.vx", "base.vy", "base.yaw_rate", "base.height"):
-        rec.log(f"plots/base/{name.removeprefix('base.')}", rr.Scalars(float(action[layout.ACTION[name]])))
+        rec.log(f"plots/base/{name.removeprefix('base.')}", rr.Scalars(float(action[layout.ACTION[name]][0])))
     if assists is not None:
         for i, a in enumerate(F.ASSIST_NAMES):
             rec.log(f"plots/assists/{a}", rr.Scalars(float(assists[i])))

@@ -72,7 +72,7 @@ class ChunkExecutor:
 
     def needs_query(self, t: float) -> bool:
         """True when the policy should be queried at control time ``t`` [s]."""
-        return not self._plans or t >= self._next_query_t - 1e-9
+        return t >= self._next_query_t - 1e-9  # after a failed query (skip) too: one horizon later
 
     def push(self, chunk: np.ndarray, t0: float) -> bool:
         """Add a chunk predicted for policy steps starting at ``t0``; False if it was rejected."""

@@ -123,19 +123,20 @@ class PolicyRunner:
         a = self._hold.copy() if a is None else np.asarray(a, np.float64).copy()
         if self.cfg.compliance_override is not None:
             a[layout.ACTION_COMPLIANCE] = self.cfg.compliance_override
+        # policies clamp 1/k to its range already; float32 / interpolation rounding (0.05 + 1e-9) is not a clamp
+        a[layout.ACTION_COMPLIANCE] = np.clip(a[layout.ACTION_COMPLIANCE], layout.COMPLIANCE_MIN, layout.COMPLIANCE_MAX)
         return a
 
     # ------------------------------------------------------------------ internals
     def observation(self, obs) -> dict[str, Any]:
-        """The policy's observation dict (batch of one) for the env's current state."""
+        """The policy's observation dict for the env's current state (one sample, unbatched)."""
         from chip_vla.data.video import resize_rgb
 
         s = self.schema.image_size
         pair = self.env.render_stereo()
         self.last_images, self.last_query_step = pair, self.env.steps
         imgs = np.stack([resize_rgb(pair[c], (s, s)).transpose(2, 0, 1) for c in self.schema.cameras])
-        return {BATCH_IMAGES: imgs[None], BATCH_STATE: np.asarray(obs.state, np.float32)[None],
-                BATCH_INSTRUCTION: [obs.instruction]}
+        return {BATCH_IMAGES: imgs, BATCH_STATE: np.asarray(obs.state, np.float32), BATCH_INSTRUCTION: obs.instruction}
 
     def _query(self, obs, t: float) -> None:
         self.queries += 1
@@ -154,11 +155,6 @@ class PolicyRunner:
         chunk = np.asarray(out.detach().cpu().numpy() if hasattr(out, "detach") else out, dtype=np.float64)
         if chunk.ndim == 3 and chunk.shape[0] == 1:
             chunk = chunk[0]
-        if chunk.ndim == 2 and chunk.shape[1] == layout.ACTION_DIM:  # float32 0.05 is 0.05 + 7e-10: not a clamp
-            c = chunk[:, layout.ACTION_COMPLIANCE]
-            c[np.abs(c - layout.COMPLIANCE_MAX) < 1e-6] = layout.COMPLIANCE_MAX
-            c[np.abs(c - layout.COMPLIANCE_MIN) < 1e-6] = layout.COMPLIANCE_MIN
-            chunk[:, layout.ACTION_COMPLIANCE] = c
         if not self.executor.push(chunk, t):  # invalid: rejected and counted by the executor
             self.errors.append(self.executor.rejections[-1])
 
