@@ -124,3 +124,34 @@ def test_scripted_keys_through_a_pty_record_as_keyed(tmp_path, pty_pair):
     assert meta["failures_dropped"] == 1  # the discarded attempt left nothing but its count
     assert len(summary.previews) == 1 and os.path.getsize(summary.previews[0]) > 0
     assert len(list((tmp_path / "rec.preview").glob("*.mp4"))) == 1  # the discarded one's preview is gone
+
+
+def test_cli_in_a_terminal_reports_unknown_keys_and_quits(pty_pair):
+    import subprocess
+    import sys
+    import time
+
+    master, slave = pty_pair
+    p = subprocess.Popen([sys.executable, "-m", "chip_vla.cli", "teleop", "--task", "box_lift", "--fast"],
+                         stdin=slave, stdout=slave, stderr=slave, close_fds=True)
+    out = b""
+
+    def wait_for(text: bytes, limit_s: float = 120.0) -> None:  # a guard against a hang, not a timing check
+        nonlocal out
+        t_end = time.monotonic() + limit_s
+        while text not in out:
+            assert time.monotonic() < t_end and p.poll() is None, f"no {text!r} in the output:\n{out[-2000:]!r}"
+            if select.select([master], [], [], 0.5)[0]:
+                out += os.read(master, 65536)
+
+    try:
+        wait_for(b"press enter to start an episode")
+        os.write(master, b"Q")
+        wait_for(b"unknown key 'Q' (ignored)")
+        os.write(master, b"\x1b")
+        wait_for(b'"episodes_saved": 0')
+        assert p.wait(timeout=60) == 0
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert b"1/k L 0.020 R 0.020" in out  # the status line shows the task's compliance
