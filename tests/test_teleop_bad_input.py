@@ -123,3 +123,8 @@ def test_recording_into_another_dataset_is_refused_and_nothing_is_touched(synthe
         assert _tree_hash(root) == snap
     # a new or empty folder is fine
     assert check_record_target(tmp_path / "new", "box_lift", (64, 64), append=False) is False
+
+
+def test_docs_key_map_matches_the_code():
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "teleop.md").read_text(encoding="utf-8")
+    assert default_keymap().markdown() in doc

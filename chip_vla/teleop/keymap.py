@@ -89,7 +89,7 @@ _DEFAULT: tuple[tuple[str, str, tuple[int, ...], str], ...] = (
     ("-", "base_height", (-1,), "lower the pelvis (squat)"),
     ("enter", "episode_toggle", (), "start an episode / stop and save it"),
     ("backspace", "episode_discard", (), "discard the episode in progress"),
-    ("t", "reset_scene", (), "new scene (next seed), between episodes"),
+    ("t", "reset_scene", (), "reset the scene (to the next episode's seed), between episodes"),
     ("?", "help", (), "show this key map"),
     ("esc", "quit", (), "quit (an episode in progress is discarded)"),
 )

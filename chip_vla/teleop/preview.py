@@ -23,7 +23,7 @@ class EpisodePreview:
 
         from chip_vla.runtime.render import Mp4Writer
 
-        av.logging.set_level(av.logging.ERROR)  # libx264's banner would break the terminal's status line
+        av.logging.set_libav_level(av.logging.ERROR)  # libx264's banner would break the terminal's status line
         if every < 1:
             raise ValueError(f"preview every must be >= 1 step, got {every}")
         self.path = Path(path)
