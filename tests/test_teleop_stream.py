@@ -158,3 +158,14 @@ def test_live_sonic_stream_drives_the_wrist_and_the_compliance(tmp_path):
     finally:
         s.close()
         pub.close()
+
+
+def test_rerun_log_writes_an_rrd(tmp_path):
+    from chip_vla.teleop.preview import RerunLog
+
+    log = RerunLog(tmp_path / "s.rrd")
+    img = np.zeros((32, 32, 3), np.uint8)
+    for t in range(3):
+        log.log(0.05 * t, {"left": img, "right": img}, np.zeros(35), np.zeros(58), np.array([1.0, 2.0]), 0)
+    log.close()
+    assert (tmp_path / "s.rrd").stat().st_size > 1000

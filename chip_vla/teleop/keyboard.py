@@ -107,8 +107,11 @@ class TerminalKeys:
             ready, _, _ = select.select([self.fd], [], [], wait)
             if not ready:
                 break
-            chunk = os.read(self.fd, 1024)
-            if not chunk:  # EOF: the terminal closed
+            try:
+                chunk = os.read(self.fd, 1024)
+            except OSError:  # EIO: the terminal (or the pty's other side) went away
+                chunk = b""
+            if not chunk:  # EOF
                 break
             data += chunk
             wait = 0.0
