@@ -18,7 +18,8 @@ import sys
 
 # name -> module path. Keep sorted by pipeline stage.
 COMMANDS: dict[str, str] = {
-    "demo": "chip_vla.runtime.cli_demo",
+    "demo": "chip_vla.runtime.cli_pipeline",
+    "compliance-demo": "chip_vla.runtime.cli_demo",
     # data
     "collect": "chip_vla.data.cli_collect",
     "ingest": "chip_vla.data.cli_ingest",

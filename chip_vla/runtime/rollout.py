@@ -98,6 +98,7 @@ class PolicyRunner:
         self.phase = "policy"
         self.last_images: dict[str, np.ndarray] = {}
         self.last_query_step = -1
+        self.warmup_ms: float | None = None
 
     # ------------------------------------------------------------------ evaluator interface
     def reset(self, env, seed: int) -> None:
@@ -109,6 +110,8 @@ class PolicyRunner:
         self.errors: list[str] = []
         self.queries = 0
         self._hold = self._current_pose_action()
+        if self.warmup_ms is None:  # first call of a torch / onnxruntime graph is several times slower
+            self.warmup_ms = self._warmup(env)
         if hasattr(self.source, "reset"):
             try:
                 self.source.reset()
@@ -158,6 +161,18 @@ class PolicyRunner:
         if not self.executor.push(chunk, t):  # invalid: rejected and counted by the executor
             self.errors.append(self.executor.rejections[-1])
 
+    def _warmup(self, env) -> float:
+        """One untimed-by-the-episode prediction on a blank observation; returns its latency [ms]."""
+        s = self.schema
+        obs = {BATCH_IMAGES: np.zeros((len(s.cameras), 3, s.image_size, s.image_size), np.uint8),
+               BATCH_STATE: np.zeros(s.state_dim, np.float32), BATCH_INSTRUCTION: env.spec.instruction}
+        t0 = time.perf_counter()
+        try:
+            self.source.predict_action_chunk(obs, noise=np.zeros((1, s.chunk, s.action_dim), np.float32))
+        except Exception as e:  # noqa: BLE001 - reported by the first real query if it persists
+            self.errors.append(f"warm-up: {type(e).__name__}: {e}")
+        return (time.perf_counter() - t0) * 1e3
+
     def _current_pose_action(self) -> np.ndarray:
         """Hold the robot where it is (before the first valid chunk): current reference targets."""
         env = self.env
@@ -182,7 +197,8 @@ class PolicyRunner:
             return {}
         a = np.asarray(self.latencies_ms)
         return {"p50": round(float(np.percentile(a, 50)), 3), "p95": round(float(np.percentile(a, 95)), 3),
-                "max": round(float(a.max()), 3), "n": int(a.size)}
+                "max": round(float(a.max()), 3), "n": int(a.size),
+                "warmup": None if self.warmup_ms is None else round(self.warmup_ms, 3)}
 
 
 def open_source(checkpoint: str | None = None, server: str | None = None, device: str = "cpu",
@@ -196,8 +212,14 @@ def open_source(checkpoint: str | None = None, server: str | None = None, device
         raise RolloutError("give exactly one of a checkpoint (--checkpoint DIR|FILE.onnx) and a policy server "
                            "(--policy-server tcp://host:port)")
     if checkpoint is not None:
+        import torch
+
         from chip_vla.model.onnx_policy import load_any_policy
 
+        if device == "cpu":
+            # one intra-op thread: the sim shares the cores, and torch's spinning worker threads on a busy
+            # 2-core machine made a 60 ms chunk take 4.5 s (measured, load 4.7); onnxruntime uses 1 too
+            torch.set_num_threads(1)
         policy = load_any_policy(checkpoint, device=device)
         return policy, Schema.from_policy(policy), f"checkpoint:{checkpoint}"
     if server.startswith("gr00t://"):
