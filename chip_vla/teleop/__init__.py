@@ -14,6 +14,7 @@ Modules (one concept each):
 * :mod:`.sonic_message` — SONIC's planner-message wire layout (packed, JSON, msgpack), validated;
 * :mod:`.stream` — the ZMQ SUB/PULL receiver and the message -> command mapping;
 * :mod:`.recording` — opening a dataset to record into (never over another dataset);
+* :mod:`.episodes` — the session's episodes: next seed, recording, per-episode preview, counts;
 * :mod:`.preview` — the mp4 / rerun preview written while recording;
 * :mod:`.session` — the 20 Hz teleop loop; :mod:`.cli_teleop` — ``chip-vla teleop``.
 

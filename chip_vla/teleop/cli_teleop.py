@@ -74,7 +74,11 @@ def run(args: argparse.Namespace) -> int:
 
         keys = None if args.no_keyboard else TerminalKeys()  # fails early when stdin is no terminal
         session = TeleopSession(cfg, keys=keys)
-        session.start()  # refuses a recording folder that holds another dataset before anything is written
+        try:
+            session.start()  # refuses a recording folder that holds another dataset before anything is written
+        except BaseException:
+            session.close()
+            raise
         if keys is None:
             return _report(session.run())
         with keys:

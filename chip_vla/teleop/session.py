@@ -35,6 +35,7 @@ import numpy as np
 
 from chip_vla.constants import FPS
 from chip_vla.data.source import EpisodeResult, EpisodeSpec, Frame
+from chip_vla.teleop.episodes import EpisodeBook
 from chip_vla.teleop.errors import UnknownKeyError
 from chip_vla.teleop.keymap import KeyMap, default_keymap
 from chip_vla.teleop.operator import OperatorState, TeleopConfig
@@ -116,21 +117,16 @@ class TeleopSession:
         self.keymap = keymap or default_keymap()
         self.clock = clock
         self.env = None
-        self.recorder = None
+        self.book: EpisodeBook | None = None
         self.stream: StreamInput | None = None
         self.operator: OperatorState | None = None
-        self.episode: EpisodeSpec | None = None
         self.messages: list[str] = []  # every event message, in order
         self.last_message = ""
         self._quit = False
-        self._preview = None
-        self._previews: list[str] = []
         self._rrd = None
         self._stream_active = False
         self._stream_valid_seen = self._stream_errors_seen = 0
-        self._practice_seed = config.seed
         self.ticks = self.late_ticks = self.unknown_keys = 0
-        self.saved = self.successes = self.discarded = 0
         self.sim_time_s = 0.0
         self.progress = 0.0
         self._episode_t0 = 0.0
@@ -147,11 +143,13 @@ class TeleopSession:
         if cfg.time_limit_s is not None:
             task = dataclasses.replace(task, time_limit_s=float(cfg.time_limit_s))
         self.task = task
+        recorder = None
         if cfg.record_dir is not None:
             from chip_vla.teleop.recording import open_recorder
 
-            self.recorder = open_recorder(cfg.record_dir, task.id, task.instruction, cfg.image_size,
-                                          append=cfg.append, seed=cfg.seed)
+            recorder = open_recorder(cfg.record_dir, task.id, task.instruction, cfg.image_size,
+                                     append=cfg.append, seed=cfg.seed)
+        self.book = EpisodeBook(recorder, cfg.preview_root, cfg.preview_every, cfg.seed)
         h, w = cfg.image_size
         self.env = TaskEnv(task, G1ModelConfig(cameras=StereoCameraConfig(width=w, height=h)),
                            render=cfg.record_dir is not None or cfg.rrd is not None)
@@ -161,17 +159,16 @@ class TeleopSession:
             from chip_vla.teleop.preview import RerunLog
 
             self._rrd = RerunLog(Path(cfg.rrd))
-        self._reset_scene(self._next_seed())
+        self._reset_scene()
         self._say(f"{task.id}: {task.instruction!r} — press enter to start an episode, ? for keys, esc to quit"
-                  + (f"; recording into {self.recorder.root}" if self.recorder else " (not recording)"))
+                  + (f"; recording into {recorder.root}" if recorder else " (not recording)"))
 
     def close(self) -> None:
         """Discard an episode in progress; write the dataset's stats; close sim, stream and previews."""
-        if self.episode is not None:
-            self._discard("session ended")
-        if self.recorder is not None:
-            self.recorder.close()
-            self.recorder = None
+        if self.book is not None:
+            msg = self.book.close()
+            if msg:
+                self._say(msg)
         if self._rrd is not None:
             self._rrd.close()
             self._rrd = None
@@ -209,14 +206,24 @@ class TeleopSession:
             self.close()
         return self.summary()
 
+    @property
+    def episode(self) -> EpisodeSpec | None:
+        """The episode in progress (None between episodes)."""
+        return self.book.current if self.book is not None else None
+
+    @property
+    def recorder(self):
+        return self.book.recorder if self.book is not None else None
+
     def summary(self) -> SessionSummary:
-        return SessionSummary(episodes_saved=self.saved, episodes_successful=self.successes,
-                              episodes_discarded=self.discarded, ticks=self.ticks, sim_time_s=round(self.sim_time_s, 3),
+        b = self.book
+        return SessionSummary(episodes_saved=b.saved, episodes_successful=b.successes,
+                              episodes_discarded=b.discarded, ticks=self.ticks, sim_time_s=round(self.sim_time_s, 3),
                               late_ticks=self.late_ticks, unknown_keys=self.unknown_keys,
                               stream_valid=self.stream.valid if self.stream else 0,
                               stream_errors=self.stream.errors if self.stream else 0,
                               record_dir=str(self.config.record_dir) if self.config.record_dir else None,
-                              previews=tuple(self._previews))
+                              previews=tuple(b.previews))
 
     # ------------------------------------------------------------------ one step
     def tick(self) -> bool:
@@ -233,10 +240,10 @@ class TeleopSession:
         env, op = self.env, self.operator
         action = op.to_action()
         obs = self.obs
-        if self.episode is not None and self.recorder is not None:
+        if self.book.recording:
             assists = np.array([float(env.sim.assist_active), float(any(h is not None for h in env.grasp.state.held))])
-            self.recorder.add_frame(Frame(left=obs.images["left"], right=obs.images["right"], state=obs.state,
-                                          action=action, contact_force=env.last_contact, assists=assists))
+            self.book.add_frame(Frame(left=obs.images["left"], right=obs.images["right"], state=obs.state,
+                                      action=action, contact_force=env.last_contact, assists=assists))
         if self._rrd is not None:
             self._rrd.log(self.sim_time_s, obs.images, action, obs.state, env.last_contact,
                           self.episode.index if self.episode else None)
@@ -245,14 +252,14 @@ class TeleopSession:
         self.sim_time_s += 1.0 / FPS
         self.progress = float(res.reward)
         self.obs = res.obs
-        if self._preview is not None:
-            self._preview.add(env, res.obs.images, self.status_line())
+        if self.book.recording:
+            self.book.add_preview(env, res.obs.images, self.status_line())
         if res.done:
             self._task_ended(res)
         self._status()
         cfg = self.config
-        if cfg.max_episodes is not None and self.saved >= cfg.max_episodes:
-            self._say(f"{self.saved} episode(s) saved: max_episodes reached")
+        if cfg.max_episodes is not None and self.book.saved >= cfg.max_episodes:
+            self._say(f"{self.book.saved} episode(s) saved: max_episodes reached")
             self._quit = True
         if cfg.max_session_s is not None and self.sim_time_s >= cfg.max_session_s - 1e-9:
             self._say(f"{self.sim_time_s:.1f} s simulated: max_session_s reached")
@@ -277,12 +284,13 @@ class TeleopSession:
             if self.episode is None:
                 self._say("no episode in progress to discard")
             else:
-                self._discard("discarded by the operator")
+                self._say(self.book.discard("discarded by the operator"))
+                self._reset_scene()
         elif b.command == "reset_scene":
             if self.episode is not None:
                 self._say("an episode is in progress: stop (enter) or discard (backspace) it before a scene reset")
             else:
-                self._reset_scene(self._next_seed())
+                self._reset_scene()
                 self._say(f"scene reset (seed {self.scene_seed})")
         elif b.command == "help":
             self._say("keys:\n" + self.keymap.describe())
@@ -320,81 +328,32 @@ class TeleopSession:
             self._say(f"stream stale (no valid message for {s.config.timeout_s} s): base stopped, targets held")
 
     # ------------------------------------------------------------------ episodes
-    def _next_seed(self) -> int:
-        if self.recorder is not None:
-            return int(self.recorder.next_spec.seed)
-        return self._practice_seed
-
-    def _reset_scene(self, seed: int) -> None:
-        self.scene_seed = seed
-        self.obs = self.env.reset(seed)
+    def _reset_scene(self, seed: int | None = None) -> None:
+        """Reset the sim to ``seed`` (default: the next episode's seed) and hold its start pose."""
+        self.scene_seed = int(self.book.next_spec().seed if seed is None else seed)
+        self.obs = self.env.reset(self.scene_seed)
         self.operator = OperatorState.from_env(self.env, self.config.teleop)
         self.progress = 0.0
 
     def _begin(self) -> None:
-        if self.recorder is not None:
-            spec = self.recorder.next_spec
-        else:
-            spec = EpisodeSpec(index=self.saved, attempt=self.saved + self.discarded, seed=self._practice_seed)
+        spec = self.book.next_spec()
         self._reset_scene(int(spec.seed))
         self._episode_t0 = self.sim_time_s
-        if self.recorder is not None:
-            self.recorder.begin_episode(spec)
-            root = self.config.preview_root
-            if root is not None:
-                from chip_vla.teleop.preview import EpisodePreview
-
-                path = root / f"episode_{spec.index:06d}_attempt_{spec.attempt:04d}.mp4"
-                self._preview = EpisodePreview(path, FPS, self.config.preview_every)
-        self.episode = spec
+        self.book.begin(spec)
         self._say(f"episode {spec.index} started (seed {spec.seed})" + ("" if self.recorder else ", not recording"))
-
-    def _close_preview(self, keep: bool) -> None:
-        if self._preview is None:
-            return
-        self._preview.close()
-        if keep and self._preview.frames:
-            self._previews.append(str(self._preview.path))
-        else:
-            self._preview.path.unlink(missing_ok=True)
-        self._preview = None
-
-    def _info(self, ended_by: str, failure_mode: str | None, reason: str | None) -> dict:
-        env = self.env
-        return {"failure_mode": failure_mode, "reason": reason, "time_s": round(env.time_s, 3),
-                "seed": self.episode.seed, "policy": "teleop", "ended_by": ended_by,
-                "input": "stream" if self.stream is not None else "keyboard",
-                "peak_contact_force_n": [float(v) for v in env.contact_peak]}
 
     def _end(self, ended_by: str, success: bool | None = None, failure_mode: str | None = None,
              reason: str | None = None) -> None:
-        spec = self.episode
-        ok = bool(self.env.last_verdict.success if success is None else success)
+        env = self.env
+        ok = bool(env.last_verdict.success if success is None else success)
         if not ok and failure_mode is None and ended_by == "operator":
             failure_mode = "stopped"
-        if self.recorder is not None:
-            rec = self.recorder.end_episode(EpisodeResult(success=ok, instruction=self.task.instruction,
-                                                          info=self._info(ended_by, failure_mode, reason)))
-            self._say(f"episode {rec.index} saved ({'success' if ok else 'failure: ' + str(failure_mode)}, "
-                      f"{rec.length} frames, seed {rec.seed})")
-        else:
-            self._say(f"episode {spec.index} ended ({'success' if ok else 'failure'}; not recorded)")
-        self.saved += 1
-        self.successes += ok
-        self._close_preview(keep=True)
-        self.episode = None
-        self._reset_scene(self._next_seed())
-
-    def _discard(self, why: str) -> None:
-        spec = self.episode
-        if self.recorder is not None:
-            self.recorder.discard_episode(count_attempt=True)
-        self.discarded += 1
-        self._close_preview(keep=False)
-        self.episode = None
-        self._say(f"episode {spec.index} {why}: nothing of it was kept")
-        if not self._quit and self.env is not None:
-            self._reset_scene(self._next_seed())
+        info = {"failure_mode": None if ok else failure_mode, "reason": reason, "time_s": round(env.time_s, 3),
+                "seed": self.episode.seed, "policy": "teleop", "ended_by": ended_by,
+                "input": "stream" if self.stream is not None else "keyboard",
+                "peak_contact_force_n": [float(v) for v in env.contact_peak]}
+        self._say(self.book.end(EpisodeResult(success=ok, instruction=self.task.instruction, info=info)))
+        self._reset_scene()
 
     def _task_ended(self, res) -> None:
         if self.episode is not None:
@@ -402,7 +361,7 @@ class TeleopSession:
                       reason=res.reason)
         else:  # practice between episodes: start over
             self._say(f"practice scene ended ({'success' if res.success else res.failure_mode}); scene reset")
-            self._reset_scene(self._next_seed())
+            self._reset_scene()
 
     # ------------------------------------------------------------------ status
     def status_line(self) -> str:
