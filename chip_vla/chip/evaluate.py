@@ -1,0 +1,187 @@
+"""Evaluate an exported CHIP policy through the runtime's learned-controller backend.
+
+:class:`UpperBodySim` is the fixed-base upper body behind the runtime's interfaces: it gives a
+:class:`~chip_vla.runtime.types.Proprio` (legs at SONIC's default, pelvis still) and applies a
+:class:`~chip_vla.runtime.types.MotorCommand` (``tau = kp (q* - q) + kd (dq* - dq) + tau_ff``; the
+model's motor channels hold SONIC's kp/kd, and a command with other gains is refused). The ONNX
+policy runs inside :class:`~chip_vla.runtime.learned_controller.LearnedController`, so the
+observation is built by the runtime, not by the training env.
+
+Metrics (:class:`ChipMetrics`):
+
+* ``track_pos_err_m`` — mean 3-point position error [m] against held-out reference clips (seeds the
+  training library never drew), no force, compliance 0, after the first 0.5 s;
+* ``compliance_slope`` — least-squares slope through the origin of the steady wrist displacement
+  along the force against the commanded ``(1/k) |f|`` under **constant, step-onset** pushes along the
+  root axes (training only used trapezoids in random directions), at held-out static poses;
+  ``compliance_slope_rel_err = |slope - 1|``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from chip_vla.chip.reference import ReferenceConfig, build_library
+from chip_vla.chip.upper_body import UPPER, UpperBody, apply_wrist_forces, build_upper_body, three_point_root
+from chip_vla.layout import NUM_JOINTS
+from chip_vla.runtime.learned_controller import LearnedController, LearnedControllerConfig
+from chip_vla.runtime.sonic_layout import SONIC_DEFAULT_JOINT_POS
+from chip_vla.runtime.types import ControlInput, MotorCommand, Proprio, ThreePoint
+
+HELD_OUT_SEED = 1000  # reference seed for evaluation (training uses ReferenceConfig.seed = 0)
+
+
+class UpperBodySim:
+    """One fixed-base upper body, stepped at the learned controller's rate (4 x 5 ms)."""
+
+    def __init__(self, ub: UpperBody | None = None, decimation: int = 4) -> None:
+        self.ub = ub or build_upper_body()
+        self.d = mujoco.MjData(self.ub.model)
+        self.decimation = decimation
+        self.forces = np.zeros((2, 3))  # world-frame wrist forces [N]
+        self.leg_default = np.array(SONIC_DEFAULT_JOINT_POS)[:12]
+
+    def reset(self, q_upper: np.ndarray) -> Proprio:
+        mujoco.mj_resetData(self.ub.model, self.d)
+        self.d.qpos[self.ub.qpos_adr] = q_upper
+        mujoco.mj_forward(self.ub.model, self.d)
+        self.forces[:] = 0.0
+        return self.proprio()
+
+    def proprio(self) -> Proprio:
+        q = np.zeros(NUM_JOINTS)
+        dq = np.zeros(NUM_JOINTS)
+        q[:12] = self.leg_default
+        q[UPPER] = self.d.qpos[self.ub.qpos_adr]
+        dq[UPPER] = self.d.qvel[self.ub.dof_adr]
+        return Proprio(q=q, dq=dq, base_pos=self.d.xpos[self.ub.root_body].copy(),
+                       base_quat=self.d.xquat[self.ub.root_body].copy(), base_linvel=np.zeros(3),
+                       base_angvel=np.zeros(3), time=float(self.d.time))
+
+    def apply(self, cmd: MotorCommand) -> None:
+        ub = self.ub
+        if not (np.allclose(cmd.kp[UPPER], ub.kp) and np.allclose(cmd.kd[UPPER], ub.kd)):
+            raise ValueError("UpperBodySim runs SONIC's gains only (the motor channels' kp/kd are fixed in the model)")
+        self.d.ctrl[:] = ub.kp * cmd.q[UPPER] + ub.kd * cmd.dq[UPPER] + cmd.tau[UPPER]
+
+    def step(self) -> None:
+        apply_wrist_forces(self.ub, self.d, self.forces)
+        mujoco.mj_step(self.ub.model, self.d, nstep=self.decimation)
+
+    def three_point(self) -> tuple[np.ndarray, np.ndarray]:
+        return three_point_root(self.ub, self.d)
+
+
+def control_input(pos: np.ndarray, rot: np.ndarray, compliance: np.ndarray) -> ControlInput:
+    return ControlInput(targets=ThreePoint(np.asarray(pos, float), np.asarray(rot, float)),
+                        compliance=np.asarray(compliance, float), hands=np.zeros(2))
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluation protocol."""
+
+    track_clips: int = 8  # held-out reference clips
+    track_s: float = 10.0  # [s]
+    poses: int = 3  # held-out static poses for pushes
+    compliances: tuple[float, ...] = (0.005, 0.01, 0.02)  # 1/k [m/N]
+    forces_n: tuple[float, ...] = (5.0, 10.0)  # push magnitudes [N]
+    axes: tuple[int, ...] = (0, 1, 2)  # root-frame push axes, both signs
+    hands: tuple[int, ...] = (0, 1)
+    settle_s: float = 1.0
+    push_s: float = 2.0
+    avg_s: float = 0.5  # averaging window at the end of settle / push [s]
+
+
+def quick_config() -> EvalConfig:
+    return EvalConfig(track_clips=4, poses=2, forces_n=(10.0,))
+
+
+@dataclass
+class ChipMetrics:
+    track_pos_err_m: float
+    compliance_slope: float
+    compliance_slope_rel_err: float
+    stiff_disp_m: float  # mean displacement along a 10 N push at 1/k = 0 [m]
+    n_push_trials: int
+    pushes: list[dict] = field(default_factory=list)
+
+    def to_dict(self, prefix: str = "") -> dict:
+        d = asdict(self)
+        d.pop("pushes")
+        return {prefix + k: (round(v, 4) if isinstance(v, float) else v) for k, v in d.items()}
+
+
+def _run(ctrl: LearnedController, sim: UpperBodySim, cmd: ControlInput, steps: int) -> np.ndarray:
+    """Run ``steps`` policy steps; return the measured 3-point positions (steps, 3, 3)."""
+    out = np.empty((steps, 3, 3))
+    for k in range(steps):
+        sim.apply(ctrl.step(cmd, sim.proprio()))
+        sim.step()
+        out[k] = sim.three_point()[0]
+    if ctrl.fault is not None:
+        raise RuntimeError(ctrl.fault)
+    return out
+
+
+def tracking_error(ctrl: LearnedController, sim: UpperBodySim, cfg: EvalConfig) -> float:
+    lib = build_library(sim.ub, ReferenceConfig(num_clips=cfg.track_clips, clip_s=cfg.track_s, seed=HELD_OUT_SEED))
+    errs = []
+    skip = int(round(0.5 / lib.dt))
+    for c in range(cfg.track_clips):
+        ctrl.reset(sim.reset(lib.q[c, 0]))
+        for k in range(lib.num_frames - 1):
+            cmd = control_input(lib.pos[c, k + 1], lib.rot[c, k + 1], np.zeros(2))
+            p = _run(ctrl, sim, cmd, 1)[0]
+            if k + 1 >= skip:
+                errs.append(np.linalg.norm(p - lib.pos[c, k + 1], axis=-1).mean())
+    return float(np.mean(errs))
+
+
+def push_trials(ctrl: LearnedController, sim: UpperBodySim, cfg: EvalConfig) -> list[dict]:
+    lib = build_library(sim.ub, ReferenceConfig(num_clips=cfg.poses, clip_s=1.0, seed=HELD_OUT_SEED + 1))
+    dt = lib.dt
+    n_settle, n_push, n_avg = (int(round(x / dt)) for x in (cfg.settle_s, cfg.push_s, cfg.avg_s))
+    out = []
+    for pose in range(cfg.poses):
+        q0, pos, rot = lib.q[pose, 0], lib.pos[pose, 0], lib.rot[pose, 0]
+        for hand in cfg.hands:
+            for c in (0.0, *cfg.compliances):
+                for f in cfg.forces_n:
+                    for ax in cfg.axes:
+                        for sgn in (1.0, -1.0):
+                            comp = np.zeros(2)
+                            comp[hand] = c
+                            cmd = control_input(pos, rot, comp)
+                            ctrl.reset(sim.reset(q0))
+                            x0 = _run(ctrl, sim, cmd, n_settle)[-n_avg:, 1 + hand].mean(0)
+                            direction = np.zeros(3)
+                            direction[ax] = sgn
+                            R = sim.d.xmat[sim.ub.root_body].reshape(3, 3)
+                            sim.forces[hand] = R @ (f * direction)  # root-frame push -> world
+                            x1 = _run(ctrl, sim, cmd, n_push)[-n_avg:, 1 + hand].mean(0)
+                            sim.forces[:] = 0.0
+                            out.append({"pose": pose, "hand": hand, "compliance": c, "force_n": f, "axis": ax,
+                                        "sign": sgn, "disp_along_m": float((x1 - x0) @ direction),
+                                        "pred_m": c * f})
+    return out
+
+
+def evaluate_onnx(onnx_path: str | Path, cfg: EvalConfig | None = None) -> ChipMetrics:
+    """Both metrics for one ONNX policy, run through :class:`LearnedController`."""
+    cfg = cfg or EvalConfig()
+    sim = UpperBodySim()
+    ctrl = LearnedController(onnx_path, LearnedControllerConfig(control_dt=sim.ub.model.opt.timestep * sim.decimation))
+    track = tracking_error(ctrl, sim, cfg)
+    pushes = push_trials(ctrl, sim, cfg)
+    comp = [p for p in pushes if p["compliance"] > 0]
+    x = np.array([p["pred_m"] for p in comp])
+    y = np.array([p["disp_along_m"] for p in comp])
+    slope = float(x @ y / (x @ x))
+    stiff = [p["disp_along_m"] for p in pushes if p["compliance"] == 0 and p["force_n"] == 10.0]
+    return ChipMetrics(track, slope, abs(slope - 1.0), float(np.mean(stiff)) if stiff else float("nan"),
+                       len(pushes), pushes)
