@@ -10,15 +10,22 @@ every episode uses the session's seed.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
 
 from chip_vla.constants import FPS
 from chip_vla.data.source import EpisodeResult, EpisodeSpec, Frame
+
+if TYPE_CHECKING:
+    from chip_vla.data.recorder import DatasetRecorder
+    from chip_vla.tasks.env import TaskEnv
 
 
 class EpisodeBook:
     """See module doc. ``preview_root``: folder of the mp4 previews (None: no preview)."""
 
-    def __init__(self, recorder=None, preview_root: Path | None = None, preview_every: int = 2,
+    def __init__(self, recorder: DatasetRecorder | None = None, preview_root: Path | None = None, preview_every: int = 2,
                  seed: int = 0) -> None:
         self.recorder = recorder
         self.preview_root = preview_root if recorder is not None else None
@@ -55,7 +62,7 @@ class EpisodeBook:
         if self.recording:
             self.recorder.add_frame(frame)
 
-    def add_preview(self, env, images: dict, caption: str) -> None:
+    def add_preview(self, env: TaskEnv, images: dict[str, np.ndarray], caption: str) -> None:
         if self._preview is not None:
             self._preview.add(env, images, caption)
 

@@ -15,6 +15,7 @@ limits), and the message of each command says what it did.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,6 +24,9 @@ from chip_vla.rotations import axis_angle_to_matrix
 from chip_vla.runtime.locomotion import PlannerConfig
 from chip_vla.runtime.types import BaseCommand, ThreePoint
 from chip_vla.teleop.keymap import Binding
+
+if TYPE_CHECKING:
+    from chip_vla.tasks.env import TaskEnv
 
 _AXES = "xyz"
 _PLANNER = PlannerConfig()
@@ -82,7 +86,7 @@ class OperatorState:
     selected: int = 2  # index into layout.POINTS (the right wrist)
 
     @classmethod
-    def from_env(cls, env, config: TeleopConfig | None = None) -> OperatorState:
+    def from_env(cls, env: TaskEnv, config: TeleopConfig | None = None) -> OperatorState:
         """Hold the pose the env starts in: its reference targets, the task's default compliance, hands
         closed on what they hold at reset, standing height."""
         hold = env.loop.hold_input()

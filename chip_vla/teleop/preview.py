@@ -9,10 +9,14 @@ head images, the commanded and measured wrist positions, 1/k per hand and the co
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from chip_vla import layout
+
+if TYPE_CHECKING:
+    from chip_vla.tasks.env import TaskEnv
 
 
 class EpisodePreview:
@@ -32,7 +36,7 @@ class EpisodePreview:
         self._writer = Mp4Writer(self.path, fps=fps / self.every)
         self._n = 0
 
-    def add(self, env, images: dict[str, np.ndarray], caption: str) -> None:
+    def add(self, env: TaskEnv, images: dict[str, np.ndarray], caption: str) -> None:
         """Add the current sim view (every ``every``-th call)."""
         from chip_vla.runtime.render import _resize_nearest, compose_frame
 

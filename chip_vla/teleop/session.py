@@ -29,7 +29,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol, TextIO
+from typing import TYPE_CHECKING, Protocol, TextIO
 
 import numpy as np
 
@@ -40,6 +40,10 @@ from chip_vla.teleop.errors import UnknownKeyError
 from chip_vla.teleop.keymap import KeyMap, default_keymap
 from chip_vla.teleop.operator import OperatorState, TeleopConfig
 from chip_vla.teleop.stream import StreamConfig, StreamInput, message_to_command
+
+if TYPE_CHECKING:
+    from chip_vla.data.recorder import DatasetRecorder
+    from chip_vla.tasks.env import StepResult
 
 _SESSION_COMMANDS = ("episode_toggle", "episode_discard", "reset_scene", "help", "quit")
 
@@ -212,7 +216,8 @@ class TeleopSession:
         return self.book.current if self.book is not None else None
 
     @property
-    def recorder(self):
+    def recorder(self) -> DatasetRecorder | None:
+        """The dataset recorder (None in a practice session)."""
         return self.book.recorder if self.book is not None else None
 
     def summary(self) -> SessionSummary:
@@ -355,7 +360,7 @@ class TeleopSession:
         self._say(self.book.end(EpisodeResult(success=ok, instruction=self.task.instruction, info=info)))
         self._reset_scene()
 
-    def _task_ended(self, res) -> None:
+    def _task_ended(self, res: StepResult) -> None:
         if self.episode is not None:
             self._end("task", success=res.success, failure_mode=None if res.success else res.failure_mode,
                       reason=res.reason)
