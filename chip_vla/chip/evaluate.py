@@ -11,10 +11,12 @@ Metrics (:class:`ChipMetrics`):
 
 * ``track_pos_err_m`` — mean 3-point position error [m] against held-out reference clips (seeds the
   training library never drew), no force, compliance 0, after the first 0.5 s;
-* ``compliance_slope`` — least-squares slope through the origin of the steady wrist displacement
-  along the force against the commanded ``(1/k) |f|`` under **constant, step-onset** pushes along the
-  root axes (training only used trapezoids in random directions), at held-out static poses;
-  ``compliance_slope_rel_err = |slope - 1|``.
+* ``compliance_slope`` — least-squares slope (with intercept, over every 1/k including 0) of the
+  steady wrist displacement along the force against the commanded ``(1/k) |f|`` under **constant,
+  step-onset** pushes along the root axes (training only used trapezoids in random directions), at
+  held-out static poses; ``compliance_slope_rel_err = |slope - 1|``. The intercept
+  (``compliance_intercept_m``) is the yield that does not follow the command (a controller that
+  gives 19 cm at every 1/k has slope 0, not "slope 1 through the origin").
 """
 
 from __future__ import annotations
@@ -106,6 +108,7 @@ class ChipMetrics:
     track_pos_err_m: float
     compliance_slope: float
     compliance_slope_rel_err: float
+    compliance_intercept_m: float  # displacement not explained by the command [m]
     stiff_disp_m: float  # mean displacement along a 10 N push at 1/k = 0 [m]
     n_push_trials: int
     pushes: list[dict] = field(default_factory=list)
@@ -178,10 +181,9 @@ def evaluate_onnx(onnx_path: str | Path, cfg: EvalConfig | None = None) -> ChipM
     ctrl = LearnedController(onnx_path, LearnedControllerConfig(control_dt=sim.ub.model.opt.timestep * sim.decimation))
     track = tracking_error(ctrl, sim, cfg)
     pushes = push_trials(ctrl, sim, cfg)
-    comp = [p for p in pushes if p["compliance"] > 0]
-    x = np.array([p["pred_m"] for p in comp])
-    y = np.array([p["disp_along_m"] for p in comp])
-    slope = float(x @ y / (x @ x))
+    x = np.array([p["pred_m"] for p in pushes])
+    y = np.array([p["disp_along_m"] for p in pushes])
+    slope, intercept = (float(v) for v in np.polyfit(x, y, 1))
     stiff = [p["disp_along_m"] for p in pushes if p["compliance"] == 0 and p["force_n"] == 10.0]
-    return ChipMetrics(track, slope, abs(slope - 1.0), float(np.mean(stiff)) if stiff else float("nan"),
-                       len(pushes), pushes)
+    return ChipMetrics(track, slope, abs(slope - 1.0), intercept,
+                       float(np.mean(stiff)) if stiff else float("nan"), len(pushes), pushes)
