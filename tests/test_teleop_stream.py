@@ -158,6 +158,7 @@ def test_live_sonic_stream_drives_the_wrist_and_the_compliance(tmp_path):
     finally:
         s.close()
         pub.close()
+    assert s.summary().stream_errors == 3 and s.summary().stream_valid >= 23  # counts survive close()
 
 
 def test_rerun_log_writes_an_rrd(tmp_path):

@@ -130,6 +130,7 @@ class TeleopSession:
         self._rrd = None
         self._stream_active = False
         self._stream_valid_seen = self._stream_errors_seen = 0
+        self._stream_counts = (0, 0)  # (valid, errors) of the stream once it is closed
         self.ticks = self.late_ticks = self.unknown_keys = 0
         self.sim_time_s = 0.0
         self.progress = 0.0
@@ -177,6 +178,7 @@ class TeleopSession:
             self._rrd.close()
             self._rrd = None
         if self.stream is not None:
+            self._stream_counts = (self.stream.valid, self.stream.errors)
             self.stream.close()
             self.stream = None
         if self.env is not None:
@@ -225,8 +227,8 @@ class TeleopSession:
         return SessionSummary(episodes_saved=b.saved, episodes_successful=b.successes,
                               episodes_discarded=b.discarded, ticks=self.ticks, sim_time_s=round(self.sim_time_s, 3),
                               late_ticks=self.late_ticks, unknown_keys=self.unknown_keys,
-                              stream_valid=self.stream.valid if self.stream else 0,
-                              stream_errors=self.stream.errors if self.stream else 0,
+                              stream_valid=self.stream.valid if self.stream else self._stream_counts[0],
+                              stream_errors=self.stream.errors if self.stream else self._stream_counts[1],
                               record_dir=str(self.config.record_dir) if self.config.record_dir else None,
                               previews=tuple(b.previews))
 
