@@ -17,9 +17,9 @@ Plugged into ``mjlab.tasks.tracking`` (a BeyondMimic re-implementation) by
 * rewards and terminations: mjlab's tracking terms **unchanged** — they are computed on the
   unmodified reference motion, which is the CHIP recipe.
 
-Train on GPUs (mjlab's own CLI, after registering the task; see docs/chip.md)::
+Train on GPUs (mjlab's launcher and rsl_rl runner; see docs/chip.md)::
 
-    python -m chip_vla.chip.mjlab_task --register-and-train --motion-file motion.npz --num-envs 4096
+    python -m chip_vla.chip.mjlab_task train --motion-file motion.npz --num-envs 4096 --mode chip
 
 The CPU smoke test builds the env with a handful of worlds on a synthetic standing motion
 (:func:`synthetic_motion_npz`) and steps it.
@@ -129,7 +129,7 @@ def _point_pos(pos_w, quat_w, offset, idx):
 
 def chip_hindsight_3point_b(env, command_name: str, event_name: str) -> torch.Tensor:
     """(E, 9 + 18): hindsight [left, right, head] positions and rotation columns, reference anchor frame."""
-    from mjlab.utils.lab_api.math import matrix_from_quat, quat_apply_inverse, quat_mul, quat_inv
+    from mjlab.utils.lab_api.math import matrix_from_quat, quat_apply_inverse, quat_inv, quat_mul
 
     cmd = env.command_manager.get_term(command_name)
     chip = _chip(env, event_name)
@@ -281,15 +281,40 @@ def register() -> None:
                         rl_cfg=unitree_g1_tracking_ppo_runner_cfg(), runner_cls=MotionTrackingOnPolicyRunner)
 
 
+def train_on_gpu(motion_file: str, num_envs: int = 4096, mode: str = "chip", max_iterations: int | None = None) -> None:
+    """mjlab's rsl_rl training of the CHIP task (``mode``: chip | falcon | noperturb), via mjlab's launcher."""
+    from mjlab.scripts.train import TrainConfig, launch_training
+    from mjlab.tasks.tracking.config.g1.rl_cfg import unitree_g1_tracking_ppo_runner_cfg
+
+    if mode not in ("chip", "falcon", "noperturb"):
+        raise ValueError(f"unknown mode {mode!r}; modes are: chip, falcon, noperturb")
+    register()
+    env_cfg = chip_tracking_env_cfg(motion_file, num_envs, use_compliance=mode == "chip", perturb=mode != "noperturb")
+    agent = unitree_g1_tracking_ppo_runner_cfg()
+    agent.experiment_name = f"g1_chip_{mode}"
+    if max_iterations is not None:
+        agent.max_iterations = max_iterations
+    launch_training(TASK_ID, TrainConfig(env=env_cfg, agent=agent))
+
+
 if __name__ == "__main__":
     import argparse
     import json
 
-    ap = argparse.ArgumentParser(description="CHIP mjlab task: CPU smoke test")
+    ap = argparse.ArgumentParser(description="CHIP mjlab task: CPU smoke test (default) or GPU training")
+    ap.add_argument("command", nargs="?", choices=("smoke", "train"), default="smoke")
     ap.add_argument("--num-envs", type=int, default=4)
-    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=5, help="smoke: env steps")
     ap.add_argument("--workdir", default="runs/chip")
+    ap.add_argument("--motion-file", help="train: mjlab motion .npz")
+    ap.add_argument("--mode", default="chip", help="train: chip | falcon | noperturb")
+    ap.add_argument("--max-iterations", type=int)
     a = ap.parse_args()
-    Path(a.workdir).mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(1)
-    print(json.dumps(smoke_test(a.num_envs, a.steps, workdir=a.workdir)))
+    if a.command == "train":
+        if not a.motion_file:
+            ap.error("train needs --motion-file")
+        train_on_gpu(a.motion_file, a.num_envs, a.mode, a.max_iterations)
+    else:
+        Path(a.workdir).mkdir(parents=True, exist_ok=True)
+        torch.set_num_threads(1)
+        print(json.dumps(smoke_test(a.num_envs, a.steps, workdir=a.workdir)))
