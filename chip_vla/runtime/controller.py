@@ -256,7 +256,8 @@ class ModelBasedController:
                 self._prev_cmd_wrist[k] = targets.pos[1 + k].copy()
 
         # lower-body plan and reference IK
-        plan = self.planner.update(cmd.base, st.com_w(), st.com_vel_w(), p_rw, cfg.control_dt)
+        feet_meas = np.stack([st.d.site_xpos[st.foot[n]] for n in ("left_foot", "right_foot")])
+        plan = self.planner.update(cmd.base, st.com_w(), st.com_vel_w(), p_rw, cfg.control_dt, feet_meas)
         ik_t = IKTargets(head_pos=targets.pos[0], head_rot=targets.rot[0], wrist_pos=targets.pos[1:3],
                          wrist_rot=targets.rot[1:3], foot_pos=plan.foot_pos_r, foot_rot=plan.foot_rot_r)
         q_ref = self.ik.solve(ik_t)

@@ -53,6 +53,7 @@ class PlannerConfig:
     move_threshold: float = 0.02  # commands below this count as standing
     stand_height: float = 0.74  # nominal standing pelvis height [m]
     squat_pitch_gain: float = 1.6  # forward pelvis pitch per metre below stand_height [rad/m]
+    foot_track_rate: float = 0.10  # standing: planned feet move toward the measured feet at most this fast [m/s]
 
 
 @dataclass
@@ -95,7 +96,10 @@ class LowerBodyPlanner:
         return np.array([xy[0] + off[0], xy[1] + off[1], self.foot_h])
 
     def update(self, cmd: BaseCommand, com_w: np.ndarray, com_vel_w: np.ndarray, root_pos_w: np.ndarray,
-               dt: float) -> PlannerOutput:
+               dt: float, feet_meas_w: np.ndarray | None = None) -> PlannerOutput:
+        """One planner step. ``feet_meas_w`` (2, 3): the measured foot sites; while no foot swings the planned
+        feet follow them (rate-limited), so the CoM target is the real support (a step that landed short,
+        or a foot that slid, does not leave the body balanced over feet that are not there)."""
         c = self.cfg
         vx = clampf(float(cmd.vx), -c.max_speed, c.max_speed)
         vy = clampf(float(cmd.vy), -c.max_speed, c.max_speed)
@@ -140,6 +144,11 @@ class LowerBodyPlanner:
                 self.swing = -1
                 self.next_swing = 1 - k
         self.last_moving = moving
+        if feet_meas_w is not None and self.swing < 0 and not moving:
+            lim = c.foot_track_rate * dt
+            step = clampv(np.asarray(feet_meas_w, float)[:, :2] - self.feet_w[:, :2], -lim, lim)
+            self.feet_w[:, :2] += step
+            self.path_xy = self.path_xy + step.mean(0)  # the path stays between the feet
 
         # desired pelvis: CoM over the feet centre (PI on the measured CoM error)
         centre = self.feet_w[:, :2].mean(0)

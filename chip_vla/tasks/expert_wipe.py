@@ -28,6 +28,10 @@ PRESS_FORCE_N = 2.5  # contact force the expert aims for while wiping (erasing n
 MAX_PAD_OFFSET_M = 0.12  # pad centre further than this from the wrist site: the grasp slipped, retry
 PRESS_GAIN = 0.004  # [m/N] per action: deeper target when the pad presses too lightly
 ROW_OVERLAP = 0.7  # row spacing = overlap * pad width
+WIPE_STANCE_M = 0.36  # pelvis-to-board distance the wiping reach is laid out for (leaning makes up the rest)
+SHOULDER_ABOVE_WAIST_M = 0.25  # a torso lean of a [rad] moves the shoulders ~ a * this toward the board
+MAX_LEAN_RAD = 0.30
+REACH_MARGIN_M = 0.03  # keep the pressed wrist target this far inside the controller's reach sphere
 
 
 class WipingExpert(ScriptedExpert):
@@ -79,6 +83,25 @@ class WipingExpert(ScriptedExpert):
         o, R = self.board_frame()
         return (ink.cell_positions_w() - o) @ R[:, :2]
 
+    def reach_excess(self, uv: np.ndarray, height: float) -> np.ndarray:
+        """How far (root-frame vector, [m]) the wrist target for the pad at ``uv`` lies beyond the reach
+        sphere of the controller (less :data:`REACH_MARGIN_M`); zero when within reach."""
+        ctrl = self.env.loop.controller
+        shoulder = ctrl.ik.d.xpos[self.env.g1.body("right_shoulder_pitch_link")]  # root frame
+        _, R = self.board_frame()
+        deeper = self.press if height < 0.0 else 0.0  # as track_pad: the force regulation's depth and the sag
+        site_r = self.convert(self.site_for_pad(self.pad_target_w(uv, height - max(deeper, 0.0) - 0.02) + R @ self.sag),
+                              "world", "root")
+        v = site_r - shoulder
+        n = float(np.linalg.norm(v))
+        lim = ctrl.cfg.reach.max_reach - REACH_MARGIN_M
+        return v * ((n - lim) / n) if n > lim else np.zeros(3)
+
+    def bring_within_reach(self, uv: np.ndarray, height: float) -> Iterator[None]:
+        """Hook: make the cells ``uv`` (N, 2) reachable (the held board of ``hold_and_wipe`` can be moved)."""
+        return
+        yield
+
     # ------------------------------------------------------------------ strokes
     def plan_rows(self, uv: np.ndarray) -> list[tuple[float, float, float]]:
         """Rows (u, v_from, v_to) covering the cells ``uv``; the pad's long side (local x) runs along v."""
@@ -118,6 +141,9 @@ class WipingExpert(ScriptedExpert):
             self.press = float(np.clip(self.press + PRESS_GAIN * (PRESS_FORCE_N - f), -0.03, 0.10))
             height -= self.press
         g = np.array([gain, gain, max(gain, 0.05) if height >= 0.0 else 0.0])
+        diag = self.env.loop.controller.diag
+        if diag is not None and diag.target_clipped[1 + self.hand]:
+            g[:] = 0.0  # the target is at the reach envelope: integrating the error would only wind up
         self.sag = np.clip(self.sag + g * np.clip(err, -0.05, 0.05), -0.12, 0.12)
         goal = self.site_for_pad(self.pad_target_w(uv, height) + R @ self.sag)
         self.set_wrist(self.hand, goal, "world")
@@ -154,6 +180,7 @@ class WipingExpert(ScriptedExpert):
         for cell in self.remaining_uv()[np.argsort(self.remaining_uv()[:, 1])]:
             if self.env.ink.n_left == 0:
                 return
+            yield from self.bring_within_reach(cell[None], -depth)
             here = self.pad_uv()
             yield from self.glide(here, cell, -depth, speed, 0.02)
             for dv in (0.025, -0.025, 0.0):
@@ -174,6 +201,8 @@ class WipingExpert(ScriptedExpert):
                 self.comp[self.hand] = WIPE_COMPLIANCE
                 yield from self.scrub(depth * (1.0 + 0.2 * (n_pass - raster_passes)), speed)
                 continue
+            yield from self.bring_within_reach(uv, -depth)
+            uv = self.remaining_uv()
             rows = self.plan_rows(uv)
             u0, a0, _ = rows[0]
             start = np.array([u0, a0]) + self.jitter(2)
@@ -200,13 +229,33 @@ class WipingExpert(ScriptedExpert):
 
 
 class HoldAndWipeExpert(WipingExpert):
+    MAX_BOARD_SHIFT_M = 0.10  # how far the holding hand may bring the board toward the wiping hand
+
+    def bring_within_reach(self, uv: np.ndarray, height: float) -> Iterator[None]:
+        """Bring the board toward the wiping hand until the farthest of the cells ``uv`` is within its reach:
+        the holding hand (stiff) moves the board, as an operator holds the board out to the wiper."""
+        excess = max((self.reach_excess(c, height) for c in uv), key=lambda e: float(np.linalg.norm(e)))
+        if float(np.linalg.norm(excess)) < 0.005:
+            return
+        left = self.wrist_in(0, "root")
+        shift = left - excess - self.hold0_r
+        n = float(np.linalg.norm(shift))
+        if n > self.MAX_BOARD_SHIFT_M:
+            shift *= self.MAX_BOARD_SHIFT_M / n
+        phase, self.phase = self.phase, "bring"
+        yield from self.move(self.T(1.0), {0: (self.hold0_r + shift, "root")})
+        yield from self.wait(0.3)
+        self.phase = phase
+
     def script(self) -> Iterator[None]:
         self.setup_geometry()
         self.capture_tool()
         ex = self.spec.expert
         self.close[:] = 1.0
         self.comp[:] = [self.spec.compliance.left, 0.0]
-        # the left wrist stays where it held the board at reset (root frame, stiff)
+        # the left wrist stays where it held the board at reset (root frame, stiff), unless the far cells
+        # are out of the right arm's reach (then it brings the board closer: bring_within_reach)
+        self.hold0_r = self.wrist_in(0, "root")
         self.phase = "hold"
         yield from self.wait(self.T(0.5))
         yield from self.wipe(ex.press_depth_m, ex.stroke_speed_mps)
@@ -246,17 +295,20 @@ class WipeWhiteboardExpert(WipingExpert):
         self.set_wrist_rot(1, d.site_xmat[self.site].reshape(3, 3).copy(), "world")
         self.capture_tool()
 
-    def walk_to_x(self, x_goal: float, speed: float, tol: float = 0.02) -> Iterator[None]:
-        """Walk forward/backward (planner + base assist 'walk') until the pelvis x is within ``tol``."""
+    def walk_to(self, goal_xy: np.ndarray, speed: float, tol: float = 0.02) -> Iterator[None]:
+        """Walk (planner + base assist 'walk') until the pelvis is within ``tol`` of ``goal_xy`` (world) in x and
+        within ``1.5 tol`` laterally; the gait drifts sideways, so the lateral error is closed too."""
         env = self.env
         t_end = env.time_s + 30.0
         while env.time_s < t_end:
-            gap = x_goal - env.d.xpos[env.g1.root_body][0]
-            if abs(gap) < tol:
+            p, R = self.root_pose()
+            gap = R[:2, :2].T @ (np.asarray(goal_xy, float) - p[:2])  # root frame
+            if abs(gap[0]) < tol and abs(gap[1]) < 1.5 * tol:
                 break
-            self.base.vx = float(np.sign(gap) * np.clip(1.5 * abs(gap), 0.08, speed))
+            self.base.vx = float(np.sign(gap[0]) * np.clip(1.5 * abs(gap[0]), 0.08, speed)) if abs(gap[0]) >= tol else 0.0
+            self.base.vy = float(np.sign(gap[1]) * np.clip(1.5 * abs(gap[1]), 0.05, 0.08)) if abs(gap[1]) >= tol else 0.0
             yield
-        self.base.vx = 0.0
+        self.base.vx = self.base.vy = 0.0
         yield from self.wait(self.T(3.0))  # the base assist lets go 1.5 s after the motion; the stance settles
 
     def script(self) -> Iterator[None]:
@@ -265,16 +317,20 @@ class WipeWhiteboardExpert(WipingExpert):
         self.comp[:] = [self.spec.compliance.left, 0.0]
         # walk up to the board: closed loop on the pelvis x (planner + base assist 'walk')
         self.phase = "walk"
-        work_x = sc.board_x_m - ex.work_distance_m + self.jitter(1)[0]
-        yield from self.walk_to_x(work_x, ex.walk_speed_mps)
-        # the stance may shift when the base assist lets go: re-walk (aiming off by the shift) until close
-        goal = work_x
-        for _ in range(1):
-            err = env.d.xpos[env.g1.root_body][0] - work_x
-            if abs(err) <= 0.03:
-                break
-            goal -= err
-            yield from self.walk_to_x(goal, 0.15)
+        # the work spot: in front of the board's centre, work_distance_m back from it
+        work = np.array([sc.board_x_m - ex.work_distance_m, 0.0]) + self.jitter(2)
+        yield from self.walk_to(work, ex.walk_speed_mps)
+        # the pelvis stops on the goal but settles back over the feet (which land a little short): re-walk once
+        err = env.d.xpos[env.g1.root_body][:2] - work
+        if abs(err[0]) > 0.03 or abs(err[1]) > 0.045:
+            yield from self.walk_to(work, 0.15)
+        # the stance is only as precise as the gait: lean the torso toward the board by what is left (the
+        # controller's reach envelope follows the shoulders), as an operator leans in instead of re-stepping
+        dist = sc.board_x_m - float(env.d.xpos[env.g1.root_body][0])
+        lean = float(np.clip((dist - WIPE_STANCE_M) / SHOULDER_ABOVE_WAIST_M, 0.0, MAX_LEAN_RAD))
+        if lean > 0.02:
+            self.phase = "lean"
+            yield from self.move(self.T(1.0), head=self.lean(lean))
         self.phase = "reach"
         handle = env.d.geom_xpos[self.handle_g].copy()
         self.set_wrist_rot(1, props.palm_flat_rotation(env.m, "right"), "world")
