@@ -9,11 +9,9 @@ from __future__ import annotations
 
 import json
 import os
-from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 from chip_vla import cli, layout
 from chip_vla.runtime.rollout import PolicyRunner, RolloutError, RunnerConfig, check_schema, make_runner
@@ -22,27 +20,8 @@ from chip_vla.tasks.env import TaskEnv
 from chip_vla.tasks.evaluate import TrialConfig, run_trial
 from chip_vla.tasks.policy import PolicySpec
 
-TINY_MODEL = dict(image_size=32, cnn_channels=[8, 16, 32], image_tokens_per_camera=4, hidden_size=32, num_heads=2,
-                  num_layers=2, ff_mult=2, num_future_tokens=2, lang_tokens=1, vl_self_attention_layers=1,
-                  dropout=0.0, random_shift_px=0, text_encoder="learned", learned_text_dim=8)
 TASK = "box_lift"
 SHORT_S = 1.5  # simulated seconds per test trial
-
-
-@pytest.fixture(scope="module")
-def pipeline(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """collect (2 short episodes) -> finetune (4 steps) through the CLI, as a user would."""
-    root = tmp_path_factory.mktemp("pipeline")
-    ds, run = root / "ds", root / "run"
-    cfg = root / "tiny.yaml"
-    cfg.write_text(yaml.safe_dump({"model": TINY_MODEL, "train": {"save_every": 2, "val_every": 2, "log_every": 1,
-                                                                  "val_batches": 1, "num_workers": 0}}))
-    assert cli.main(["collect", "--task", TASK, "--episodes", "2", "--out", str(ds), "--time-limit", "1.0",
-                     "--keep-failures", "--image-size", "32", "32", "--no-progress"]) == 0
-    assert cli.main(["finetune", "--dataset", str(ds), "--out", str(run), "--config", str(cfg), "--steps", "4",
-                     "--batch-size", "8", "--device", "cpu", "--cache-dir", str(root / "cache"), "--threads", "1",
-                     "--no-progress"]) == 0
-    return {"root": root, "ds": ds, "run": run}
 
 
 # ----------------------------------------------------------------------------- collect
@@ -135,7 +114,7 @@ def test_same_checkpoint_and_seed_give_the_same_episode(pipeline):
 
 # ----------------------------------------------------------------------------- runner behaviour
 class FlakySource:
-    """Wraps a policy: query 2 raises, query 3 returns NaN, the rest pass through."""
+    """Wraps a policy: call 1 is the runner's warm-up; the 2nd real query raises, the 3rd returns NaN."""
 
     def __init__(self, policy) -> None:
         self.policy, self.n = policy, 0
@@ -144,10 +123,10 @@ class FlakySource:
 
     def predict_action_chunk(self, obs, noise=None):
         self.n += 1
-        if self.n == 2:
+        if self.n == 3:
             raise ConnectionError("server went away")
         out = np.asarray(self.policy.predict_action_chunk(obs, noise=noise), np.float64)
-        if self.n == 3:
+        if self.n == 4:
             out[..., 4] = np.nan
         self.outputs[self.n] = out[0].copy()
         return out
@@ -180,8 +159,8 @@ def test_failed_and_invalid_predictions_hold_the_last_plan(pipeline):
     assert "ConnectionError" in runner.errors[0] and "NaN" in runner.errors[1]
     # steps 0..11 execute the first chunk (no other valid plan came), step 12 the fresh one
     for k in range(12):
-        np.testing.assert_allclose(actions[k], source.outputs[1][k], atol=1e-6)
-    np.testing.assert_allclose(actions[12], source.outputs[4][0], atol=1e-6)
+        np.testing.assert_allclose(actions[k], source.outputs[2][k], atol=1e-6)
+    np.testing.assert_allclose(actions[12], source.outputs[5][0], atol=1e-6)
     assert all(np.all(np.isfinite(a)) for a in actions)
 
 

@@ -51,6 +51,9 @@ class RunnerConfig:
     ensemble_k: float | None = None  # temporal ensembling weight exp(-k * age); None: off
     compliance_override: tuple[float, float] | None = None  # fixed 1/k per hand [m/N] (ablations)
     allow_unseen_task: bool = False  # run a task whose instruction the checkpoint was not trained on
+    # predict in a worker thread while the current plan executes (a robot's control loop must not wait for
+    # the VLA); the chunk is aligned to the time of its observation. False (sim): deterministic, in step.
+    asynchronous: bool = False
 
     def __post_init__(self) -> None:
         if self.compliance_override is not None:
@@ -99,12 +102,15 @@ class PolicyRunner:
         self.last_images: dict[str, np.ndarray] = {}
         self.last_query_step = -1
         self.warmup_ms: float | None = None
+        self._pool = None
+        self._pending = None
 
     # ------------------------------------------------------------------ evaluator interface
     def reset(self, env, seed: int) -> None:
         self.env = env
         check_schema(self.schema, env.spec.instruction, env.spec.id, self.name, self.cfg.allow_unseen_task)
         self.executor.reset()
+        self._pending = None
         self.rng = np.random.default_rng(int(seed))
         self.latencies_ms: list[float] = []
         self.errors: list[str] = []
@@ -120,7 +126,11 @@ class PolicyRunner:
 
     def select_action(self, obs) -> np.ndarray:
         t = self.env.steps / FPS
-        if self.executor.needs_query(t):
+        if self._pending is not None and self._pending[0].done():
+            fut, t_obs = self._pending
+            self._pending = None
+            self._accept(*fut.result(), t_obs)
+        if self._pending is None and self.executor.needs_query(t):
             self._query(obs, t)
         a = self.executor.action(t)
         a = self._hold.copy() if a is None else np.asarray(a, np.float64).copy()
@@ -129,6 +139,11 @@ class PolicyRunner:
         # policies clamp 1/k to its range already; float32 / interpolation rounding (0.05 + 1e-9) is not a clamp
         a[layout.ACTION_COMPLIANCE] = np.clip(a[layout.ACTION_COMPLIANCE], layout.COMPLIANCE_MIN, layout.COMPLIANCE_MAX)
         return a
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
 
     # ------------------------------------------------------------------ internals
     def observation(self, obs) -> dict[str, Any]:
@@ -142,23 +157,42 @@ class PolicyRunner:
         return {BATCH_IMAGES: imgs, BATCH_STATE: np.asarray(obs.state, np.float32), BATCH_INSTRUCTION: obs.instruction}
 
     def _query(self, obs, t: float) -> None:
+        """Ask for a chunk for the observation at ``t``: now (sim), or in a worker thread (asynchronous)."""
         self.queries += 1
         noise = self.rng.standard_normal((1, self.schema.chunk, layout.ACTION_DIM)).astype(np.float32)
-        batch = self.observation(obs)
+        try:
+            batch = self.observation(obs)  # a camera that fails (robot) is a failed query too
+        except Exception as e:  # noqa: BLE001
+            self._accept(None, f"{type(e).__name__}: {e}", 0.0, t)
+            return
+        if not self.cfg.asynchronous:
+            self._accept(*self._predict(batch, noise), t)
+            return
+        if self._pool is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy")
+        self._pending = (self._pool.submit(self._predict, batch, noise), t)
+
+    def _predict(self, batch: dict[str, Any], noise: np.ndarray) -> tuple[np.ndarray | None, str | None, float]:
+        """(chunk (H, 35) or None, error or None, latency [ms]); never raises."""
         t0 = time.perf_counter()
         try:
             out = self.source.predict_action_chunk(batch, noise=noise)
         except Exception as e:  # noqa: BLE001 - server gone / timeout / model error: hold, report, go on
-            self.latencies_ms.append((time.perf_counter() - t0) * 1e3)
-            why = f"{type(e).__name__}: {e}"
-            self.errors.append(f"t={t:.2f}s: {why}")
-            self.executor.skip(t, why)
-            return
-        self.latencies_ms.append((time.perf_counter() - t0) * 1e3)
+            return None, f"{type(e).__name__}: {e}", (time.perf_counter() - t0) * 1e3
         chunk = np.asarray(out.detach().cpu().numpy() if hasattr(out, "detach") else out, dtype=np.float64)
         if chunk.ndim == 3 and chunk.shape[0] == 1:
             chunk = chunk[0]
-        if not self.executor.push(chunk, t):  # invalid: rejected and counted by the executor
+        return chunk, None, (time.perf_counter() - t0) * 1e3
+
+    def _accept(self, chunk: np.ndarray | None, error: str | None, latency_ms: float, t: float) -> None:
+        """Hand a prediction made for the observation at ``t`` to the executor (or count its failure)."""
+        self.latencies_ms.append(latency_ms)
+        if chunk is None:
+            self.errors.append(f"t={t:.2f}s: {error}")
+            self.executor.skip(t, error or "no prediction")
+        elif not self.executor.push(chunk, t):  # invalid: rejected and counted by the executor
             self.errors.append(self.executor.rejections[-1])
 
     def _warmup(self, env) -> float:

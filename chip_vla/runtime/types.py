@@ -47,6 +47,15 @@ class ThreePoint:
         return ThreePoint(self.pos.copy(), self.rot.copy())
 
 
+def blend(prev: ControlInput, cmd: ControlInput, s: float) -> ControlInput:
+    """``cmd`` with its 3-point targets a fraction ``s`` of the way from ``prev``'s (linear in position and
+    rot6d, re-orthonormalised); compliance, closure and base commands are ``cmd``'s. ``s >= 1`` is ``cmd``."""
+    if s >= 1.0:
+        return cmd
+    v = (1.0 - s) * prev.targets.to_vector() + s * cmd.targets.to_vector()
+    return ControlInput(ThreePoint.from_vector(v), cmd.compliance, cmd.hands, cmd.base)
+
+
 @dataclass
 class BaseCommand:
     """Kinematic-planner command in the root frame."""

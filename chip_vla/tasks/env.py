@@ -24,7 +24,7 @@ from chip_vla.runtime.controller import ControllerConfig, ImpedanceConfig
 from chip_vla.runtime.g1 import G1ModelConfig, build_model
 from chip_vla.runtime.loop import SimControlLoop
 from chip_vla.runtime.sim import BaseAssistConfig, SimulationError
-from chip_vla.runtime.types import CommandError, ControlInput, ThreePoint
+from chip_vla.runtime.types import CommandError, ControlInput, blend
 from chip_vla.tasks import props
 from chip_vla.tasks.errors import PolicyError
 from chip_vla.tasks.grasp import GraspModel
@@ -217,13 +217,10 @@ class TaskEnv:
             bad_nan = not np.all(np.isfinite(np.asarray(action, dtype=np.float64).reshape(-1)))
             return self._end("nan" if bad_nan else "bad_action", str(e))
         prev = self._prev or cmd
-        v0, v1 = prev.targets.to_vector(), cmd.targets.to_vector()
         verdict = self.last_verdict
         try:
             for i in range(1, self.substeps + 1):
-                s = i / self.substeps
-                tgt = ThreePoint.from_vector((1 - s) * v0 + s * v1) if s < 1 else cmd.targets
-                self.loop.step(ControlInput(tgt, cmd.compliance, cmd.hands, cmd.base))
+                self.loop.step(blend(prev, cmd, i / self.substeps))
                 self.control_steps += 1
                 self.grasp.update(cmd.hands)
                 if self.ink is not None:
