@@ -48,9 +48,9 @@ class PipelineConfig:
         for name in ("demos", "train_steps", "batch_size", "eval_trials", "workers", "image_size"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"PipelineConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.eval_seed < self.demo_seed + 3 * self.demos:
+        if self.eval_seed < self.demo_seed + self.demos:
             raise ValueError(f"PipelineConfig.eval_seed {self.eval_seed} overlaps the demonstration seeds "
-                             f"{self.demo_seed}..{self.demo_seed + 3 * self.demos}; use seeds >= 1000")
+                             f"{self.demo_seed}..{self.demo_seed + self.demos - 1}; use seeds >= 1000")
 
 
 class PipelineError(RuntimeError):
@@ -71,12 +71,15 @@ def _collect(cfg: PipelineConfig, out: Path) -> dict[str, Any]:
     root = out / "data"
     meta = load_chip_meta(root) if (root / "meta").exists() else None
     have = len(meta.episodes) if meta else 0
+    next_attempt = meta.next_attempt if meta else 0
     if have >= cfg.demos:
         _log(f"collect: {root} already holds {have} demonstrations (skipped)")
         return {"skipped": True, "episodes": have}
     src = TaskEpisodeSource(task_id=task.id, image_size=(cfg.image_size, cfg.image_size), time_limit_s=cfg.time_limit_s)
     rcfg = RecorderConfig(task_id=task.id, instruction=task.instruction, image_size=(cfg.image_size,) * 2,
-                          cameras=src.cameras(), keep_failures=cfg.keep_failures, seed=cfg.demo_seed)
+                          cameras=src.cameras(), keep_failures=cfg.keep_failures, seed=cfg.demo_seed,
+                          # 3 attempts per demo at most, and demo seeds never reach the evaluation seeds
+                          max_attempts=max(1, min(3 * cfg.demos, cfg.eval_seed - cfg.demo_seed - next_attempt)))
     bar = None
     if cfg.progress:
         from tqdm import tqdm

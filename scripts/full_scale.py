@@ -1,0 +1,99 @@
+"""Full-scale results (issue 6): demos-vs-success curves per task, 20 trials on seeds >= 1000, resumable.
+
+For each task and each demo count N (ascending), the demonstrations are recorded once into
+``OUT/<task>/data`` (growing: the N = 50 set is the N = 25 set plus 25 more), snapshotted into
+``OUT/<task>/n<N>/data``, and :func:`chip_vla.runtime.pipeline.run_pipeline` fine-tunes and evaluates
+there (each stage skipped when done, so rerunning the same command continues). At the end a markdown
+table (``OUT/results.md``) and one JSON line with ``success_<task>_n<N>``; ``--ablations`` adds the
+``box_lift`` policy with its compliance overridden to stiff (0, 0) and to the most compliant (0.05, 0.05).
+
+Cost on this 2-core CPU (measured figures in README): recording runs at about real time per worker,
+fine-tuning the CPU preset ~1 s/step at batch 64, an evaluation trial up to 120 s of sim time.
+
+Usage: ``python scripts/full_scale.py --tasks box_lift,hold_and_wipe,wipe_whiteboard --demos 25,50,100
+[--steps 3000] [--out runs/full] [--ablations]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+PAPER = {"wipe_whiteboard": (60, 400), "hold_and_wipe": (80, 200), "box_lift": (90, 200)}  # % success, demos
+
+
+def grow_demos(task: str, n: int, out: Path, workers: int) -> Path:
+    """The first ``n`` successful demos of ``task`` (recorded once, shared), snapshotted for this point."""
+    from chip_vla.runtime.pipeline import PipelineConfig, _collect
+
+    shared = out / task
+    _collect(PipelineConfig(task=task, demos=n, workers=workers), shared)
+    snap = out / task / f"n{n}" / "data"
+    if not snap.exists():
+        snap.parent.mkdir(parents=True, exist_ok=True)
+        tmp = snap.with_name(".data.tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(shared / "data", tmp)
+        tmp.rename(snap)
+    return snap.parent
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tasks", default="box_lift,hold_and_wipe,wipe_whiteboard")
+    ap.add_argument("--demos", default="25,50,100", help="demo counts, ascending")
+    ap.add_argument("--steps", type=int, default=3000, help="fine-tune steps per point")
+    ap.add_argument("--batch-size", type=int, default=64)
+    ap.add_argument("--trials", type=int, default=20)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", default=str(REPO / "runs" / "full"))
+    ap.add_argument("--ablations", action="store_true", help="box_lift compliance overrides (stiff, most compliant)")
+    a = ap.parse_args()
+    from chip_vla.runtime.pipeline import EVAL_SEED, PipelineConfig, run_pipeline
+
+    out = Path(a.out)
+    rows, figures = [], {}
+    for task in a.tasks.split(","):
+        for n in sorted(int(x) for x in a.demos.split(",")):
+            t0 = time.perf_counter()
+            point = grow_demos(task, n, out, a.workers)
+            cfg = PipelineConfig(task=task, demos=n, train_steps=a.steps, batch_size=a.batch_size,
+                                 eval_trials=a.trials, eval_seed=EVAL_SEED, workers=a.workers, video=False)
+            r = run_pipeline(cfg, point)
+            e = r["eval"]
+            figures[f"success_{task}_n{n}"] = e["pc_success"]
+            rows.append((task, n, a.steps, e["n_success"], e["n_episodes"], e["pc_success"], r["assists"],
+                         round(time.perf_counter() - t0), r["compliance"].get("overall_mae")))
+            if a.ablations and task == "box_lift":
+                from chip_vla.tasks import load_task
+                from chip_vla.tasks.evaluate import run_eval
+                from chip_vla.tasks.policy import PolicySpec
+
+                for name, comp in (("stiff", (0.0, 0.0)), ("compliant", (0.05, 0.05))):
+                    info = run_eval(load_task(task), PolicySpec(kind="checkpoint", checkpoint=str(point / "run"),
+                                                                compliance=comp),
+                                    trials=a.trials, seed=EVAL_SEED, workers=a.workers,
+                                    out_dir=point / f"eval_{name}", plot=False)
+                    figures[f"success_{task}_n{n}_{name}"] = info.aggregated.pc_success
+    lines = ["| task | demos | steps | success | paper (demos) | compliance MAE L/R [m/N] | assists | wall [s] |",
+             "|---|---|---|---|---|---|---|---|"]
+    for task, n, steps, k, m, pc, assists, wall, mae in rows:
+        p, pn = PAPER.get(task, (None, None))
+        mae_s = "-" if not mae else f"{mae[0]:.4f} / {mae[1]:.4f}"
+        lines.append(f"| {task} | {n} | {steps} | {k}/{m} ({pc:.0f} %) | {p} % ({pn}) | {mae_s} | "
+                     f"base {assists['base_assist']}, grasp weld {assists['grasp_assist']} | {wall} |")
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    print(json.dumps(figures))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
