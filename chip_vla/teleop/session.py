@@ -286,7 +286,10 @@ class TeleopSession:
             self.last_message = self.operator.apply(b)
             return
         if b.command == "episode_toggle":
-            self._end("operator") if self.episode is not None else self._begin()
+            if self.episode is not None:
+                self._end("operator")
+            else:
+                self._begin()
         elif b.command == "episode_discard":
             if self.episode is None:
                 self._say("no episode in progress to discard")
