@@ -121,6 +121,7 @@ def test_cli_registry_contract():
     from chip_vla.runtime import cli_demo
 
     assert cli_demo.HELP and cli_demo.__doc__.splitlines()[0]
-    args = build_parser(only="demo").parse_args(["demo", "--out", "x", "--forces", "2,5", "--hands", "right"])
+    args = build_parser(only="compliance-demo").parse_args(["compliance-demo", "--out", "x", "--forces", "2,5",
+                                                                "--hands", "right"])
     assert args.out == "x" and args.forces == (2.0, 5.0) and args.hands == "right"
     assert args._run is cli_demo.run

@@ -229,3 +229,21 @@ def _one_thread(monkeypatch):
     yield
     torch.set_num_threads(n)
     os.environ.pop("CHIP_VLA_EVAL_WORKERS", None)
+
+
+def test_pipeline_demo_runs_every_stage_and_continues(tmp_path):
+    from conftest import TINY_MODEL
+
+    from chip_vla.runtime.pipeline import PipelineConfig, run_pipeline
+
+    model = {k: (tuple(v) if isinstance(v, list) else v) for k, v in TINY_MODEL.items() if k != "image_size"}
+    cfg = PipelineConfig(task=TASK, demos=2, image_size=32, train_steps=2, batch_size=4, model_overrides=model,
+                         eval_trials=1, time_limit_s=0.5, workers=1, video=False, progress=False, keep_failures=True)
+    r = run_pipeline(cfg, tmp_path)
+    assert r["collect"]["episodes"] == 2 and r["finetune"]["steps"] == 2 and r["eval"]["n_episodes"] == 1
+    assert r["compliance"]["phases"] and r["compliance"]["overall_mae"] is not None
+    text = (tmp_path / "report.md").read_text()
+    assert "What this scale means" in text and "| phase |" in text
+    assert json.loads((tmp_path / "report.json").read_text())["task"] == TASK
+    again = run_pipeline(cfg, tmp_path)  # a rerun skips the finished stages
+    assert again["collect"]["skipped"] and again["finetune"]["skipped"]

@@ -1,6 +1,6 @@
 """Compliance demo: the G1 stands, each wrist is pushed with known forces at several 1/k; plot, mp4, rerun.
 
-The library part is :func:`run_compliance_demo` (no argparse); ``chip-vla demo`` is a few lines over it.
+The library part is :func:`run_compliance_demo` (no argparse); ``chip-vla compliance-demo`` is a few lines over it.
 
 What it does (issue 2, item 4): for each hand it runs a Hooke sweep with
 :func:`chip_vla.runtime.experiments.push_trial` — the robot stands with the wrists at
