@@ -175,8 +175,18 @@ class WipingExpert(ScriptedExpert):
             self.track_pad((1 - s) * uv_from + s * uv_to, height, gain)
             yield
 
+    def press_in(self, uv: np.ndarray, depth: float, seconds: float) -> Iterator[None]:
+        """From hovering 3 cm over ``uv`` to pressed ``depth`` behind the surface, gradually: a target that jumps
+        drives the arm through the reference's feed-forward, however soft the spring (the hand hits the board)."""
+        n = max(1, int(round(seconds / DT)))
+        for i in range(1, n + 1):
+            self.track_pad(uv, 0.03 + (-depth - 0.03) * i / n, 0.0)
+            yield
+
     def scrub(self, depth: float, speed: float) -> Iterator[None]:
         """Spot-clean: press the pad's centre onto each remaining cell and rub along v."""
+        if self.env.ink.last_force_n < 0.5:  # hovering (after a lift-off): press in where the pad is first
+            yield from self.press_in(self.pad_uv(), depth, self.T(0.6))
         for cell in self.remaining_uv()[np.argsort(self.remaining_uv()[:, 1])]:
             if self.env.ink.n_left == 0:
                 return
@@ -212,10 +222,7 @@ class WipingExpert(ScriptedExpert):
             yield from self.glide(self.pad_uv(), start, 0.03, speed * 1.5, 0.0)
             self.phase = "wipe"
             self.comp[self.hand] = WIPE_COMPLIANCE
-            n = int(round(self.T(0.6) / DT))
-            for i in range(1, n + 1):
-                self.track_pad(start, 0.03 + (-depth - 0.03) * i / n, 0.0)
-                yield
+            yield from self.press_in(start, depth, self.T(0.6))
             here = start
             for u, a, b in rows:
                 row_a, row_b = np.array([u, a]), np.array([u, b])
