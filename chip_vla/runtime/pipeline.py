@@ -41,6 +41,9 @@ class PipelineConfig:
     time_limit_s: float | None = None  # None: the task's (120 s)
     keep_failures: bool = False  # keep failed demonstrations too (smoke runs with short time limits)
     workers: int = 2  # sim worker processes for collect and eval
+    # fine-tune intra-op threads. 1: with 2 threads on a busy 2-core machine torch's spinning workers made
+    # a step ~5x slower (measured: 4.9 s/step at batch 32, load 6); 0 = one per core (fastest when idle)
+    torch_threads: int = 1
     video: bool = True  # one mp4 per evaluation trial
     progress: bool = True
 
@@ -123,7 +126,8 @@ def _finetune(cfg: PipelineConfig, out: Path) -> dict[str, Any]:
     model = dataclasses.replace(model, image_size=cfg.image_size, **(cfg.model_overrides or {}))
     every = max(10, cfg.train_steps // 4 // 10 * 10)
     train = dataclasses.replace(train, steps=cfg.train_steps, batch_size=cfg.batch_size, save_every=every,
-                                val_every=every, log_every=10, num_workers=0, device="cpu", torch_threads=0)
+                                val_every=every, log_every=10, num_workers=0, device="cpu",
+                                torch_threads=cfg.torch_threads)
     run_cfg = RunConfig(model=model, train=train)
     data = load_training_data([out / "data"], run_cfg.model, run_cfg.train)
     resume = (run_dir / ck.CONFIG_NAME).exists()
