@@ -41,8 +41,8 @@ class PipelineConfig:
     time_limit_s: float | None = None  # None: the task's (120 s)
     keep_failures: bool = False  # keep failed demonstrations too (smoke runs with short time limits)
     workers: int = 2  # sim worker processes for collect and eval
-    # fine-tune intra-op threads. 1: with 2 threads on a busy 2-core machine torch's spinning workers made
-    # a step ~5x slower (measured: 4.9 s/step at batch 32, load 6); 0 = one per core (fastest when idle)
+    # fine-tune intra-op threads. 1: on a busy 2-core machine torch's 2 spinning threads made a step 3.2x slower
+    # and burn 3.5x the CPU (bench/train.py, batch 32, load 7.4-8.6: 3.6 vs 11.6 s/step); 0 = one per core
     torch_threads: int = 1
     video: bool = True  # one mp4 per evaluation trial
     progress: bool = True
