@@ -21,6 +21,8 @@ from chip_vla.tasks import props
 from chip_vla.tasks.expert_base import ScriptedExpert, min_jerk
 from chip_vla.tasks.scenes import mass_colour
 
+TABLE_CLEARANCE_M = 0.07  # the left hand's approach stays this far inside the table's near edge [m]
+
 
 def mass_from_colour(rgba, lo: float, hi: float) -> float:
     """Invert :func:`chip_vla.tasks.scenes.mass_colour` (red channel): the operator's estimate [kg]."""
@@ -91,10 +93,14 @@ class BoxLiftExpert(ScriptedExpert):
             self.set_wrist_rot(k, props.palm_flat_rotation(env.m, side), "world")
         out = sy / 2 + 0.08
         wide = sy / 2 + 0.12  # come from the side, clear of the box's near corners
-        yield from self.move(self.T(1.0), {0: (np.array([gx - 0.05, by + wide, gz + 0.05]), "world"),
+        # ... but the left forearm must stay clear of the table's near edge (a wide box: it caught the corner)
+        table_near_y = L.table_center[1] - L.table_half[1]
+        wide_l = min(wide, max(table_near_y - TABLE_CLEARANCE_M - by, sy / 2 + 0.03))
+        out_l = min(out, wide_l)
+        yield from self.move(self.T(1.0), {0: (np.array([gx - 0.05, by + wide_l, gz + 0.05]), "world"),
                                            1: (np.array([gx - 0.05, by - wide, gz + 0.05]), "world")},
                              head=self.lean(ex.lean_rad))
-        yield from self.move(self.T(1.0), {0: (np.array([gx, by + out, gz]), "world"),
+        yield from self.move(self.T(1.0), {0: (np.array([gx, by + out_l, gz]), "world"),
                                            1: (np.array([gx, by - out, gz]), "world")})
         yield from self.move(self.T(1.0), {0: (np.array([gx, by + sy / 2 + 0.01, gz]), "world"),
                                            1: (np.array([gx, by - sy / 2 - 0.01, gz]), "world")})
@@ -113,11 +119,11 @@ class BoxLiftExpert(ScriptedExpert):
                              head=(self.head0_pos_r, self.head0_rot_r))
         yield from self.wait(self.T(0.5))
         # the box may hang tilted: raise until its lowest corner clears the table top
-        for _ in range(int(2.0 / 0.05)):
+        for _ in range(int(4.0 / 0.05)):
             if env.task_state().box_bottom_z > carry_bottom:
                 break
             for k in range(2):
-                self.wrists[k].pos[2] = min(self.wrists[k].pos[2] + 0.05 * 0.05, 0.95)
+                self.wrists[k].pos[2] = min(self.wrists[k].pos[2] + 0.05 * 0.05, 1.0)
             yield
         yield from self.wait(self.T(0.5))
         self.phase = "turn"
