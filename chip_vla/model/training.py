@@ -86,7 +86,7 @@ def _set_rng_state(state: dict[str, Any]) -> None:
 
 
 def _check_resume_config(saved: RunConfig, given: RunConfig, source: Path) -> RunConfig:
-    """The saved run config, with ``steps`` (and log/save cadence) taken from ``given``."""
+    """The saved run config, with ``steps`` and the machine's ``torch_threads`` / ``device`` taken from ``given``."""
     for name in ("batch_size", "seed", "val_fraction"):
         if getattr(saved.train, name) != getattr(given.train, name):
             raise ConfigError(f"{source}: train.{name}={getattr(saved.train, name)} in the run, "
@@ -96,7 +96,9 @@ def _check_resume_config(saved: RunConfig, given: RunConfig, source: Path) -> Ru
         if f.name not in skip and getattr(saved.model, f.name) != getattr(given.model, f.name):
             raise ConfigError(f"{source}: model.{f.name}={getattr(saved.model, f.name)!r} in the run, "
                               f"{getattr(given.model, f.name)!r} requested; --resume needs the same model")
-    return RunConfig(model=saved.model, train=dataclasses.replace(saved.train, steps=given.train.steps))
+    return RunConfig(model=saved.model, train=dataclasses.replace(saved.train, steps=given.train.steps,
+                                                                  torch_threads=given.train.torch_threads,
+                                                                  device=given.train.device))
 
 
 def _accelerator(device: str, mixed_precision: str):
