@@ -31,7 +31,10 @@ def test_range_maps_to_minus_one_one_and_back():
     assert torch.allclose(n_hi[0, 0][varying], torch.ones(int(varying.sum())), atol=1e-5)
     assert float(n_lo[0, 0, 5]) == 0.0 and float(n_hi[0, 0, 5]) == 0.0  # constant dim -> 0, not inf
     x = torch.randn(4, 16, layout.ACTION_DIM)
-    assert torch.allclose(p.unnormalize_action(p.normalize_action(x)), x, atol=1e-5)
+    back = p.unnormalize_action(p.normalize_action(x))
+    assert torch.allclose(back[..., varying], x[..., varying], atol=1e-5)
+    # a dimension constant in the data decodes to its constant, whatever the network outputs
+    assert torch.all(p.unnormalize_action(torch.randn(4, 16, layout.ACTION_DIM))[..., 5] == float(st.action_low[5]))
     s = torch.tensor(st.state_high, dtype=torch.float32)[None]
     assert torch.allclose(p.normalize_state(s), torch.ones_like(s), atol=1e-5)
 

@@ -2,7 +2,11 @@
 
 * State and action are mapped per dimension from the dataset's ``[low, high]`` to ``[-1, 1]``
   (``y = (x - c) / h`` with centre ``c = (high + low) / 2`` and half-range ``h = (high - low) / 2``;
-  a dimension with ``h < 1e-6`` is constant in the data and maps to 0).
+  a dimension with ``h < 1e-6`` is constant in the data and maps to 0, and an action dimension
+  constant in the data decodes to that constant whatever the network outputs: without that, the
+  flow's residual noise on a constant dimension came out at full unit scale — base velocity
+  commands of ±0.16 m/s and a pelvis height of 0.70–0.83 m on a task that never walks, and the
+  robot fell in 3 of 4 trials of the first ``make demo``).
 * Outputs are un-normalised, each rot6d block is re-orthonormalised by Gram–Schmidt (first two
   **rows** of R, as :mod:`chip_vla.rotations`), compliance is clamped to
   ``[COMPLIANCE_MIN, COMPLIANCE_MAX]`` m/N and hand closure to ``[0, 1]``.
@@ -122,6 +126,10 @@ class ChipVLAProcessor(nn.Module):
             self.register_buffer(f"{kind}_center", (hi + lo) / 2, persistent=False)
             self.register_buffer(f"{kind}_half", torch.where(half < _MIN_HALF_RANGE, torch.ones_like(half), half),
                                  persistent=False)
+        half = (torch.as_tensor(stats.action_high, dtype=torch.float32)
+                - torch.as_tensor(stats.action_low, dtype=torch.float32)) / 2
+        self.register_buffer("action_scale", torch.where(half < _MIN_HALF_RANGE, torch.zeros_like(half), half),
+                             persistent=False)  # decoding: constant dimensions stay at their constant
 
     def normalize_state(self, state: Tensor) -> Tensor:
         return (state - self.state_center) / self.state_half  # (B, 58)
@@ -130,7 +138,7 @@ class ChipVLAProcessor(nn.Module):
         return (action - self.action_center) / self.action_half  # (B, H, 35)
 
     def unnormalize_action(self, action_n: Tensor) -> Tensor:
-        return action_n * self.action_half + self.action_center  # (B, H, 35)
+        return action_n * self.action_scale + self.action_center  # (B, H, 35)
 
     def postprocess(self, action: Tensor) -> Tensor:
         """Physical action (B, H, 35): valid rotations, compliance and closure in range."""
