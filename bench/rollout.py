@@ -8,7 +8,8 @@ Prints a table, then ends with ONE JSON line (the last line of stdout):
   episode; the evaluator's verdict is recorded but does not end the loop, so an early failure of
   the policy does not shorten the measurement (target >= 4).
 * ``policy_latency_ms_p50`` / ``_p95``: the runner's query latency in that loop (steady state:
-  the first, warm-up call is reported apart as ``policy_warmup_ms``).
+  the first, warm-up call is reported apart as ``policy_warmup_ms``). ``--onnx``: the same loop with
+  the checkpoint exported to ONNX (``onnx_`` prefixed figures).
 * ``eval20_wall_s``: ``run_eval`` of 20 trials with the 120 s limit and ``--workers 2`` (target <= 600),
   with the trials' mean simulated time (an untrained policy fails early, which makes it shorter).
 * with ``--full``: ``success_<task>`` of a checkpoint per task (``--full-checkpoints task=DIR,...``).
@@ -110,6 +111,8 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--no-eval20", action="store_true")
+    ap.add_argument("--onnx", action="store_true",
+                    help="also measure the closed loop with the checkpoint exported to ONNX (onnxruntime, 1 thread)")
     ap.add_argument("--full", action="store_true", help="success over 20 trials per task (needs --full-checkpoints)")
     ap.add_argument("--full-checkpoints", default="", help="task=DIR,task=DIR")
     a = ap.parse_args()
@@ -121,6 +124,13 @@ def main() -> int:
     load0 = os.getloadavg()
     res: dict = {"task": a.task, "checkpoint": a.checkpoint}
     res.update(closed_loop(a.checkpoint, a.task, a.seed, a.sim_seconds))
+    if a.onnx:
+        from chip_vla.model.onnx_policy import export_checkpoint
+
+        onnx = REPO / "runs" / "bench_rollout_policy.onnx"
+        onnx.parent.mkdir(parents=True, exist_ok=True)
+        export_checkpoint(a.checkpoint, onnx)
+        res.update({f"onnx_{k}": v for k, v in closed_loop(str(onnx), a.task, a.seed, a.sim_seconds).items()})
     if not a.no_eval20:
         res.update(eval20(a.checkpoint, a.task, a.workers, a.trials))
     if a.full:
