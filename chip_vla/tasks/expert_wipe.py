@@ -28,7 +28,7 @@ PRESS_FORCE_N = 2.5  # contact force the expert aims for while wiping (erasing n
 MAX_PAD_OFFSET_M = 0.12  # pad centre further than this from the wrist site: the grasp slipped, retry
 PRESS_GAIN = 0.004  # [m/N] per action: deeper target when the pad presses too lightly
 ROW_OVERLAP = 0.7  # row spacing = overlap * pad width
-WIPE_STANCE_M = 0.36  # pelvis-to-board distance the wiping reach is laid out for (leaning makes up the rest)
+WIPE_STANCE_M = 0.32  # pelvis-to-board distance the wiping reach is laid out for (leaning makes up the rest)
 SHOULDER_ABOVE_WAIST_M = 0.25  # a torso lean of a [rad] moves the shoulders ~ a * this toward the board
 MAX_LEAN_RAD = 0.30
 REACH_MARGIN_M = 0.03  # keep the pressed wrist target this far inside the controller's reach sphere
@@ -145,6 +145,8 @@ class WipingExpert(ScriptedExpert):
         if diag is not None and diag.target_clipped[1 + self.hand]:
             g[:] = 0.0  # the target is at the reach envelope: integrating the error would only wind up
         self.sag = np.clip(self.sag + g * np.clip(err, -0.05, 0.05), -0.12, 0.12)
+        if height >= 0.0:  # hovering stiff: back off from the board, never push the target into it
+            self.sag[2] = max(self.sag[2], 0.0)
         goal = self.site_for_pad(self.pad_target_w(uv, height) + R @ self.sag)
         self.set_wrist(self.hand, goal, "world")
 
@@ -303,12 +305,13 @@ class WipeWhiteboardExpert(WipingExpert):
         self.capture_tool()
 
     def walk_to(self, goal_xy: np.ndarray, speed: float, tol: float = 0.02) -> Iterator[None]:
-        """Walk (planner + base assist 'walk') until the pelvis is within ``tol`` of ``goal_xy`` (world) in x and
-        within ``1.5 tol`` laterally; the gait drifts sideways, so the lateral error is closed too."""
+        """Walk (planner + base assist 'walk') until the planner's path (between the feet: it does not sway with
+        the gait, and settles onto the measured feet) is within ``tol`` of ``goal_xy`` (world) in x and within
+        ``1.5 tol`` laterally; the gait drifts sideways, so the lateral error is closed too."""
         env = self.env
         t_end = env.time_s + 30.0
         while env.time_s < t_end:
-            p, R = self.root_pose()
+            p, R = self.path_pose()
             gap = R[:2, :2].T @ (np.asarray(goal_xy, float) - p[:2])  # root frame
             if abs(gap[0]) < tol and abs(gap[1]) < 1.5 * tol:
                 break
@@ -327,8 +330,8 @@ class WipeWhiteboardExpert(WipingExpert):
         # the work spot: in front of the board's centre, work_distance_m back from it
         work = np.array([sc.board_x_m - ex.work_distance_m, 0.0]) + self.jitter(2)
         yield from self.walk_to(work, ex.walk_speed_mps)
-        # the pelvis stops on the goal but settles back over the feet (which land a little short): re-walk once
-        err = env.d.xpos[env.g1.root_body][:2] - work
+        # the feet land a little short of the plan and the path settles onto them: re-walk once if still off
+        err = self.path_pose()[0][:2] - work
         if abs(err[0]) > 0.03 or abs(err[1]) > 0.045:
             yield from self.walk_to(work, 0.15)
         # the stance is only as precise as the gait: lean the torso toward the board by what is left (the
