@@ -148,10 +148,12 @@ class BoxLiftExpert(ScriptedExpert):
         # release: soften, open the hands outward (as far as the envelope allows), pull them back, turn back
         self.phase = "release"
         self.close[:] = 0.0
-        self.comp[:] = 0.05
+        # open the hands outward at the holding stiffness (a soft palm-normal spring barely leaves the box and
+        # the pull-back then dragged it off the table's edge), then soften
         goals = {k: (self.wrists[k].pos + (1 if k == 0 else -1) * side * (ex.squeeze_m + 0.07), "root")
                  for k in range(2)}
         yield from self.move(self.T(1.0), goals)
+        self.comp[:] = 0.05
         goals = {k: (self.wrists[k].pos - fwd * 0.22 + np.array([0, 0, 0.12]), "root") for k in range(2)}
         yield from self.move(self.T(1.0), goals)
         yield from self.turn_waist(-np.pi / 2, self.T(2.0))
