@@ -5,10 +5,11 @@ Evaluates the exported upper-body policies ``bench/chip_policies/{chip,falcon,no
 run as the runtime's learned controller (:class:`chip_vla.runtime.learned_controller.LearnedController`)
 on the fixed-base G1 upper body (:mod:`chip_vla.chip.evaluate`):
 
-* ``compliance_slope_rel_err`` — |slope - 1| of the least-squares line (with intercept, 1/k = 0 included) of the
-  steady wrist displacement along the push against the commanded (1/k)|f|, over held-out static poses,
-  both hands, 1/k in {0, 0.005, 0.01, 0.02} m/N, |f| in {5, 10} N (quick: 10 N), +-x/+-y/+-z of the root frame,
-  constant step-onset pushes (training used random-direction trapezoids only);
+* ``compliance_slope_rel_err`` — |slope - 1|, slope = coefficient of the commanded (1/k)|f| in the
+  least-squares fit ``d = slope (1/k)|f| + a |f| + b`` of the steady wrist displacement along the push
+  (``a``: passive yield per newton, fitted when several |f| are tested) over held-out static poses,
+  both hands, 1/k in {0, 0.005, 0.01, 0.02} m/N, |f| in {5, 10} N (quick: 10 N), +-x/+-y/+-z of the
+  root frame, constant step-onset pushes (training used random-direction trapezoids only);
 * ``track_pos_err_m`` — mean 3-point position error against held-out reference clips, no force;
 * ``stiff_disp_m`` — mean displacement along a 10 N push at 1/k = 0.
 

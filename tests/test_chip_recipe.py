@@ -107,3 +107,15 @@ def test_compliance_sampling_oversamples_the_modes():
     assert mid.mean() == pytest.approx(0.025, abs=0.001)  # the rest uniform in between
     with pytest.raises(ValueError, match="p_stiff"):
         ComplianceConfig(p_stiff=0.7, p_compliant=0.5)
+
+
+def test_compliance_fit_separates_command_from_passive_yield():
+    from chip_vla.chip.evaluate import fit_compliance
+
+    pushes = [{"pred_m": c * f, "force_n": f, "disp_along_m": 0.9 * c * f + 0.004 * f + 0.01}
+              for c in (0.0, 0.005, 0.01, 0.02) for f in (5.0, 10.0)]
+    slope, passive, b = fit_compliance(pushes)
+    assert slope == pytest.approx(0.9) and passive == pytest.approx(0.004) and b == pytest.approx(0.01, abs=1e-12)
+    # a controller that ignores the command: slope 0 although its yield grows with |f|
+    pushes = [dict(p, disp_along_m=0.016 * p["force_n"]) for p in pushes]
+    assert fit_compliance(pushes)[0] == pytest.approx(0.0, abs=1e-12)

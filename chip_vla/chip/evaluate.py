@@ -11,12 +11,14 @@ Metrics (:class:`ChipMetrics`):
 
 * ``track_pos_err_m`` — mean 3-point position error [m] against held-out reference clips (seeds the
   training library never drew), no force, compliance 0, after the first 0.5 s;
-* ``compliance_slope`` — least-squares slope (with intercept, over every 1/k including 0) of the
-  steady wrist displacement along the force against the commanded ``(1/k) |f|`` under **constant,
-  step-onset** pushes along the root axes (training only used trapezoids in random directions), at
-  held-out static poses; ``compliance_slope_rel_err = |slope - 1|``. The intercept
-  (``compliance_intercept_m``) is the yield that does not follow the command (a controller that
-  gives 19 cm at every 1/k has slope 0, not "slope 1 through the origin").
+* ``compliance_slope`` — least-squares coefficient of the commanded ``(1/k) |f|`` in a linear fit of the
+  steady wrist displacement along the force, ``d = slope (1/k)|f| + a |f| + b`` over every trial
+  (1/k = 0 included), under **constant, step-onset** pushes along the root axes (training only used
+  trapezoids in random directions), at held-out static poses; ``compliance_slope_rel_err = |slope - 1|``.
+  The ``a |f|`` term (``passive_compliance_m_per_n``, fitted only when the grid has several force
+  magnitudes) is the yield every controller has regardless of the command (the stiffest mode is
+  bounded); without it, a controller that yields 1.6 cm/N at every 1/k would get a spurious slope
+  from the forces alone. ``compliance_intercept_m`` is ``b``.
 """
 
 from __future__ import annotations
@@ -108,7 +110,8 @@ class ChipMetrics:
     track_pos_err_m: float
     compliance_slope: float
     compliance_slope_rel_err: float
-    compliance_intercept_m: float  # displacement not explained by the command [m]
+    compliance_intercept_m: float  # displacement explained neither by the command nor by |f| [m]
+    passive_compliance_m_per_n: float  # yield per newton independent of the command (nan: one |f| only)
     stiff_disp_m: float  # mean displacement along a 10 N push at 1/k = 0 [m]
     n_push_trials: int
     pushes: list[dict] = field(default_factory=list)
@@ -116,7 +119,10 @@ class ChipMetrics:
     def to_dict(self, prefix: str = "") -> dict:
         d = asdict(self)
         d.pop("pushes")
-        return {prefix + k: (round(v, 4) if isinstance(v, float) else v) for k, v in d.items()}
+        def clean(v):  # JSON has no NaN: null
+            return (None if np.isnan(v) else round(v, 6 if abs(v) < 0.01 else 4)) if isinstance(v, float) else v
+
+        return {prefix + k: clean(v) for k, v in d.items()}
 
 
 def _run(ctrl: LearnedController, sim: UpperBodySim, cmd: ControlInput, steps: int) -> np.ndarray:
@@ -181,9 +187,18 @@ def evaluate_onnx(onnx_path: str | Path, cfg: EvalConfig | None = None) -> ChipM
     ctrl = LearnedController(onnx_path, LearnedControllerConfig(control_dt=sim.ub.model.opt.timestep * sim.decimation))
     track = tracking_error(ctrl, sim, cfg)
     pushes = push_trials(ctrl, sim, cfg)
-    x = np.array([p["pred_m"] for p in pushes])
-    y = np.array([p["disp_along_m"] for p in pushes])
-    slope, intercept = (float(v) for v in np.polyfit(x, y, 1))
+    slope, passive, intercept = fit_compliance(pushes)
     stiff = [p["disp_along_m"] for p in pushes if p["compliance"] == 0 and p["force_n"] == 10.0]
-    return ChipMetrics(track, slope, abs(slope - 1.0), intercept,
+    return ChipMetrics(track, slope, abs(slope - 1.0), intercept, passive,
                        float(np.mean(stiff)) if stiff else float("nan"), len(pushes), pushes)
+
+
+def fit_compliance(pushes: list[dict]) -> tuple[float, float, float]:
+    """(slope on (1/k)|f|, passive yield per newton (nan with one |f|), intercept) by least squares."""
+    x = np.array([p["pred_m"] for p in pushes])
+    f = np.array([p["force_n"] for p in pushes])
+    y = np.array([p["disp_along_m"] for p in pushes])
+    several = len(np.unique(f)) > 1
+    cols = [x, f, np.ones_like(x)] if several else [x, np.ones_like(x)]
+    coef = np.linalg.lstsq(np.stack(cols, 1), y, rcond=None)[0]
+    return float(coef[0]), float(coef[1]) if several else float("nan"), float(coef[-1])
