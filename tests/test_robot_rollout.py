@@ -47,7 +47,9 @@ def test_runner_drives_the_loopback_robot_asynchronously(pipeline):
     # the observation the policy saw came from the robot: joints over DDS, 3-point poses by FK
     obs = session.observation()
     assert obs.state.shape == (58,) and np.all(np.isfinite(obs.state))
-    np.testing.assert_allclose(obs.state[:29], handle.robot.sim.d.qpos[g1.joint_qpos], atol=0.05)
+    # (the sim robot keeps stepping and the arms move under the untrained policy: a few ms of lag, loose bounds)
+    diff = np.abs(obs.state[:29] - handle.robot.sim.d.qpos[g1.joint_qpos])
+    assert np.median(diff) < 0.02 and diff.max() < 0.3, diff
 
 
 def test_rollout_cli_refuses_the_expert_on_a_robot(capsys):
