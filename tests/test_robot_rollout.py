@@ -10,7 +10,7 @@ import pytest
 
 pytest.importorskip("cyclonedds")
 
-DOMAIN = 170 + (os.getpid() % 40)  # DDS domain of this test process (away from test_robot_loopback's)
+DOMAIN = 150 + (os.getpid() % 40)  # DDS domains DOMAIN and DOMAIN + 40 (<= 229; ids stop at 232)
 
 
 def test_runner_drives_the_loopback_robot_asynchronously(pipeline):
