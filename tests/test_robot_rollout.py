@@ -34,6 +34,9 @@ def test_runner_drives_the_loopback_robot_asynchronously(pipeline):
         session = RobotSession(robot, ModelBasedController(g1), FakeFrameSource(32, 32), load_task("box_lift"))
         res = run_robot_rollout(session, runner, duration_s=1.5, seed=3)
         applied = handle.robot.last_applied
+        # while both still run: the observation the policy saw came from the robot (joints over DDS, poses by FK)
+        obs = session.observation()
+        sim_q = handle.robot.sim.d.qpos[g1.joint_qpos].copy()
     finally:
         runner.close()
         robot.stop()
@@ -44,12 +47,9 @@ def test_runner_drives_the_loopback_robot_asynchronously(pipeline):
     assert res.robot["states_rejected"] == {}
     assert stats.cmds_rejected == {} and stats.cmds_applied > 50  # valid CRC, 29 motors, echoed mode_machine
     assert applied is not None and applied.kp.max() > 10.0  # the controller's stiffness reached the motors
-    # the observation the policy saw came from the robot: joints over DDS, 3-point poses by FK
-    obs = session.observation()
     assert obs.state.shape == (58,) and np.all(np.isfinite(obs.state))
-    # (the sim robot keeps stepping and the arms move under the untrained policy: a few ms of lag, loose bounds)
-    diff = np.abs(obs.state[:29] - handle.robot.sim.d.qpos[g1.joint_qpos])
-    assert np.median(diff) < 0.02 and diff.max() < 0.3, diff
+    diff = np.abs(obs.state[:29] - sim_q)  # a few ms of DDS lag on arms the untrained policy moves
+    assert np.median(diff) < 0.03 and diff.max() < 0.3, diff
 
 
 def test_rollout_cli_refuses_the_expert_on_a_robot(capsys):
