@@ -129,7 +129,8 @@ class ControllerDiagnostics:
 def clamp_compliance(c: np.ndarray) -> tuple[np.ndarray, bool]:
     c = np.asarray(c, float)
     out = np.minimum(np.maximum(c, COMPLIANCE_MIN), COMPLIANCE_MAX)
-    return out, bool(np.any(out != c))
+    # float32 policies and interpolation give 0.05 + 1e-9: rounding, not a command out of range to warn about
+    return out, bool(np.any(np.abs(out - c) > 1e-6))
 
 
 class ModelBasedController:

@@ -136,8 +136,6 @@ class PolicyRunner:
         a = self._hold.copy() if a is None else np.asarray(a, np.float64).copy()
         if self.cfg.compliance_override is not None:
             a[layout.ACTION_COMPLIANCE] = self.cfg.compliance_override
-        # policies clamp 1/k to its range already; float32 / interpolation rounding (0.05 + 1e-9) is not a clamp
-        a[layout.ACTION_COMPLIANCE] = np.clip(a[layout.ACTION_COMPLIANCE], layout.COMPLIANCE_MIN, layout.COMPLIANCE_MAX)
         return a
 
     def close(self) -> None:
