@@ -58,6 +58,7 @@ class TaskEpisodeSource:
         from chip_vla.runtime.g1 import G1ModelConfig, StereoCameraConfig
         from chip_vla.tasks import load_task
         from chip_vla.tasks.env import TaskEnv
+        from chip_vla.tasks.evaluate import plain_layout
         from chip_vla.tasks.policy import PolicySpec, make_policy
 
         task = load_task(self.task_id)
@@ -91,22 +92,6 @@ class TaskEpisodeSource:
         info = {"failure_mode": None if res.success else res.failure_mode, "reason": res.reason,
                 "time_s": round(env.time_s, 3), "seed": seed, "policy": self.policy_kind, "phases": phases,
                 "peak_contact_force_n": [float(v) for v in env.contact_peak],
-                "layout": _plain(env.scene.layout_dict())}
+                "layout": plain_layout(env.scene.layout_dict())}
         return EpisodeResult(success=bool(res.success), instruction=task.instruction, info=info)
 
-
-def _plain(d: dict) -> dict:
-    """The layout as JSON-able scalars / short lists."""
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, np.ndarray):
-            v = v.tolist()
-        if isinstance(v, (list, tuple)) and v and isinstance(v[0], (list, tuple, np.ndarray)):
-            out[k] = f"{len(v)} items"
-        elif isinstance(v, (int, float, str, bool)) or v is None:
-            out[k] = v
-        elif isinstance(v, (list, tuple)):
-            out[k] = [float(x) if isinstance(x, (int, float, np.floating)) else str(x) for x in v]
-        else:
-            out[k] = str(v)
-    return out

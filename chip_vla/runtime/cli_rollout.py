@@ -53,8 +53,9 @@ def run_dds(args: argparse.Namespace) -> int:
     from chip_vla.runtime.motor_limits import MotorLimits
     from chip_vla.runtime.robot_dds import DDSRobot, RobotConfig, estop_on_signals
     from chip_vla.runtime.robot_rollout import RobotSession, open_camera, run_robot_rollout
-    from chip_vla.runtime.rollout import RolloutError, RunnerConfig, check_schema, make_runner
+    from chip_vla.runtime.rollout import RolloutError, check_schema
     from chip_vla.tasks import TaskError, load_task
+    from chip_vla.tasks.policy import make_learned
 
     try:
         task = load_task(args.task)
@@ -62,11 +63,7 @@ def run_dds(args: argparse.Namespace) -> int:
         if spec.kind not in ("checkpoint", "server"):
             raise ValueError("--robot dds needs a learned policy (--checkpoint or --policy-server); the expert is "
                              "privileged (sim state) and cannot run on a robot")
-        runner = make_runner(checkpoint=spec.checkpoint, server=spec.server, device=spec.device,
-                             timeout_s=spec.timeout_s,
-                             config=RunnerConfig(n_action_steps=spec.n_action_steps, ensemble_k=spec.ensemble_k,
-                                                 compliance_override=spec.compliance,
-                                                 allow_unseen_task=spec.allow_unseen_task, asynchronous=True))
+        runner = make_learned(spec, asynchronous=True)
         check_schema(runner.schema, task.instruction, task.id, runner.name, spec.allow_unseen_task)
         camera = open_camera(args.camera)
     except (TaskError, ValueError, RolloutError, ModelError, CameraError) as e:

@@ -271,7 +271,7 @@ class ModelBasedController:
         self._q_ref_prev = q_ref.copy()
         self._dq_ref_prev = dq_ref.copy()
 
-        q, dq = proprio.q, proprio.dq
+        q = proprio.q
         dof = self.g1.joint_dof
         bias = st.bias()[dof]
         if cfg.ff_accel:

@@ -98,7 +98,7 @@ def run_trial(cfg: TrialConfig) -> EpisodeResult:
         ink_total=ink.n_cells if ink else 0, ink_left=ink.n_left if ink else 0,
         ink_visibility=asdict(env.ink_visibility) if getattr(env, "ink_visibility", None) else None,
         grasp_events=tuple(asdict(e) for e in env.grasp.state.events), base_assist_active_s=round(assist_s, 3),
-        layout=_plain(env.scene.layout_dict()), wall_s=round(time.perf_counter() - t0, 3), video=cfg.video_path,
+        layout=plain_layout(env.scene.layout_dict()), wall_s=round(time.perf_counter() - t0, 3), video=cfg.video_path,
         rrd=cfg.rrd_path, policy=getattr(policy, "stats", None), policy_latency_ms=getattr(policy, "latency", None))
 
 
@@ -132,7 +132,8 @@ def _log_rrd(rec, env, policy, obs, action) -> None:
               assists=assists)
 
 
-def _plain(d: dict) -> dict:
+def plain_layout(d: dict) -> dict:
+    """The seeded layout with nested lists (ink strokes, cells) summarised as "N items" (JSON-friendly)."""
     out = {}
     for k, v in d.items():
         if isinstance(v, (tuple, list)) and v and isinstance(v[0], (tuple, list)):

@@ -75,10 +75,15 @@ def make_policy(p: PolicySpec, task: TaskSpec):
 
         mod, attr = p.target.split(":", 1)  # type: ignore[union-attr]
         return getattr(importlib.import_module(mod), attr)(task)
+    return make_learned(p)
+
+
+def make_learned(p: PolicySpec, asynchronous: bool = False):
+    """The :class:`~chip_vla.runtime.rollout.PolicyRunner` of a 'checkpoint' / 'server' spec."""
     from chip_vla.runtime.rollout import RunnerConfig, make_runner
 
     cfg = RunnerConfig(n_action_steps=p.n_action_steps, ensemble_k=p.ensemble_k, compliance_override=p.compliance,
-                       allow_unseen_task=p.allow_unseen_task)
+                       allow_unseen_task=p.allow_unseen_task, asynchronous=asynchronous)
     return make_runner(checkpoint=p.checkpoint if p.kind == "checkpoint" else None,
                        server=p.server if p.kind == "server" else None, config=cfg, device=p.device,
                        timeout_s=p.timeout_s)
