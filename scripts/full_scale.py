@@ -20,7 +20,6 @@ import argparse
 import json
 import shutil
 import sys
-import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -45,6 +44,33 @@ def grow_demos(task: str, n: int, out: Path, workers: int) -> Path:
     return snap.parent
 
 
+def results_table(out: Path) -> list[str]:
+    """The markdown table of every finished point under ``out`` (this run's and earlier runs')."""
+    lines = ["| task | demos | steps | success | Wilson 95 % | paper (demos) | compliance MAE L/R [m/N] | "
+             "ablations (stiff / most compliant) | assists | wall [s] fine-tune + eval |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    reports = sorted(out.glob("*/n*/report.json"), key=lambda f: (f.parent.parent.name, int(f.parent.name[1:])))
+    for f in reports:
+        r = json.loads(f.read_text())
+        task, c, e, w, a = r["task"], r["config"], r["eval"], r["wall"], r["assists"]
+        p, pn = PAPER.get(task, (None, None))
+        mae = (r.get("compliance") or {}).get("overall_mae")
+        mae_s = "-" if not mae else f"{mae[0]:.4f} / {mae[1]:.4f}"
+        abl = []
+        for name in ("stiff", "compliant"):
+            info = f.parent / f"eval_{name}" / "eval_info.json"
+            if info.exists():
+                agg = json.loads(info.read_text())["aggregated"]
+                abl.append(f"{agg['pc_success']:.0f} %")
+        lo, hi = e.get("ci95", (None, None))
+        ci = "-" if lo is None else f"[{lo:.0f}, {hi:.0f}]"
+        lines.append(f"| {task} | {c['demos']} | {c['train_steps']} (batch {c['batch_size']}) | "
+                     f"{e['n_success']}/{e['n_episodes']} ({e['pc_success']:.0f} %) | {ci} | {p} % ({pn}) | {mae_s} | "
+                     f"{' / '.join(abl) or '-'} | base {a['base_assist']}, grasp weld {a['grasp_assist']} | "
+                     f"{w.get('finetune_s', 0):.0f} + {w.get('eval_s', 0):.0f} |")
+    return lines
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", default="box_lift,hold_and_wipe,wipe_whiteboard")
@@ -59,36 +85,29 @@ def main() -> int:
     from chip_vla.runtime.pipeline import EVAL_SEED, PipelineConfig, run_pipeline
 
     out = Path(a.out)
-    rows, figures = [], {}
+    figures = {}
     for task in a.tasks.split(","):
         for n in sorted(int(x) for x in a.demos.split(",")):
-            t0 = time.perf_counter()
             point = grow_demos(task, n, out, a.workers)
             cfg = PipelineConfig(task=task, demos=n, train_steps=a.steps, batch_size=a.batch_size,
                                  eval_trials=a.trials, eval_seed=EVAL_SEED, workers=a.workers, video=False)
             r = run_pipeline(cfg, point)
             e = r["eval"]
             figures[f"success_{task}_n{n}"] = e["pc_success"]
-            rows.append((task, n, a.steps, e["n_success"], e["n_episodes"], e["pc_success"], r["assists"],
-                         round(time.perf_counter() - t0), r["compliance"].get("overall_mae")))
             if a.ablations and task == "box_lift":
                 from chip_vla.tasks import load_task
                 from chip_vla.tasks.evaluate import run_eval
                 from chip_vla.tasks.policy import PolicySpec
 
                 for name, comp in (("stiff", (0.0, 0.0)), ("compliant", (0.05, 0.05))):
+                    if (point / f"eval_{name}" / "eval_info.json").exists():  # done by an earlier run
+                        continue
                     info = run_eval(load_task(task), PolicySpec(kind="checkpoint", checkpoint=str(point / "run"),
                                                                 compliance=comp),
                                     trials=a.trials, seed=EVAL_SEED, workers=a.workers,
                                     out_dir=point / f"eval_{name}", plot=False)
                     figures[f"success_{task}_n{n}_{name}"] = info.aggregated.pc_success
-    lines = ["| task | demos | steps | success | paper (demos) | compliance MAE L/R [m/N] | assists | wall [s] |",
-             "|---|---|---|---|---|---|---|---|"]
-    for task, n, steps, k, m, pc, assists, wall, mae in rows:
-        p, pn = PAPER.get(task, (None, None))
-        mae_s = "-" if not mae else f"{mae[0]:.4f} / {mae[1]:.4f}"
-        lines.append(f"| {task} | {n} | {steps} | {k}/{m} ({pc:.0f} %) | {p} % ({pn}) | {mae_s} | "
-                     f"base {assists['base_assist']}, grasp weld {assists['grasp_assist']} | {wall} |")
+    lines = results_table(out)
     (out / "results.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     print(json.dumps(figures))
