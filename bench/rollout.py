@@ -4,12 +4,13 @@ Prints a table, then ends with ONE JSON line (the last line of stdout):
 
 * ``rollout_rtf``: simulated seconds per wall second of the full closed loop on one core —
   physics + compliant controller + grasp/ink/contacts + stereo render (only when the policy is
-  queried, every 8 steps) + policy inference (torch, 1 thread) — over ``--sim-seconds`` of one task
+  queried, every 8 steps) + policy inference (1 thread) — over ``--sim-seconds`` of one task
   episode; the evaluator's verdict is recorded but does not end the loop, so an early failure of
   the policy does not shorten the measurement (target >= 4).
 * ``policy_latency_ms_p50`` / ``_p95``: the runner's query latency in that loop (steady state:
-  the first, warm-up call is reported apart as ``policy_warmup_ms``). ``--onnx``: the same loop with
-  the checkpoint exported to ONNX (``onnx_`` prefixed figures).
+  the first, warm-up call is reported apart as ``policy_warmup_ms``). ``--runtime onnx`` (default, as
+  ``chip-vla eval`` on a CPU) runs the cached ONNX export; ``--compare-torch`` adds the same loop with
+  the torch checkpoint (``torch_`` prefixed figures).
 * ``eval20_wall_s``: ``run_eval`` of 20 trials with the 120 s limit and ``--workers 2`` (target <= 600),
   with the trials' mean simulated time (an untrained policy fails early, which makes it shorter).
 * with ``--full``: ``success_<task>`` of a checkpoint per task (``--full-checkpoints task=DIR,...``).
@@ -73,14 +74,14 @@ def closed_loop(checkpoint: str, task_id: str, seed: int, sim_seconds: float) ->
             "rollout_verdict_at_s": verdicts[0] if verdicts else None}
 
 
-def eval20(checkpoint: str, task_id: str, workers: int, trials: int) -> dict:
+def eval20(checkpoint: str, task_id: str, workers: int, trials: int, runtime: str) -> dict:
     from chip_vla.tasks import load_task
     from chip_vla.tasks.evaluate import run_eval
     from chip_vla.tasks.policy import PolicySpec
 
     t0 = time.perf_counter()
-    info = run_eval(load_task(task_id), PolicySpec(kind="checkpoint", checkpoint=checkpoint), trials=trials,
-                    seed=1000, workers=workers, out_dir=REPO / "runs" / "bench_rollout_eval20", plot=False)
+    info = run_eval(load_task(task_id), PolicySpec(kind="checkpoint", checkpoint=checkpoint, runtime=runtime),
+                    trials=trials, seed=1000, workers=workers, out_dir=REPO / "runs" / "bench_rollout_eval20", plot=False)
     wall = time.perf_counter() - t0
     sim = [e.time_s for e in info.per_episode]
     return {"eval20_wall_s": wall, "eval20_trials": trials, "eval20_mean_trial_sim_s": float(np.mean(sim)),
@@ -88,7 +89,7 @@ def eval20(checkpoint: str, task_id: str, workers: int, trials: int) -> dict:
             "eval20_failures": dict(info.aggregated.failure_modes)}
 
 
-def full(spec: str, workers: int) -> dict:
+def full(spec: str, workers: int, runtime: str) -> dict:
     from chip_vla.tasks import load_task
     from chip_vla.tasks.evaluate import run_eval
     from chip_vla.tasks.policy import PolicySpec
@@ -96,8 +97,8 @@ def full(spec: str, workers: int) -> dict:
     out = {}
     for item in spec.split(","):
         task_id, _, ck = item.partition("=")
-        info = run_eval(load_task(task_id), PolicySpec(kind="checkpoint", checkpoint=ck), trials=20, seed=1000,
-                        workers=workers, out_dir=REPO / "runs" / f"bench_rollout_full_{task_id}", plot=False)
+        info = run_eval(load_task(task_id), PolicySpec(kind="checkpoint", checkpoint=ck, runtime=runtime), trials=20,
+                        seed=1000, workers=workers, out_dir=REPO / "runs" / f"bench_rollout_full_{task_id}", plot=False)
         out[f"success_{task_id}"] = info.aggregated.pc_success
     return out
 
@@ -111,8 +112,10 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--no-eval20", action="store_true")
-    ap.add_argument("--onnx", action="store_true",
-                    help="also measure the closed loop with the checkpoint exported to ONNX (onnxruntime, 1 thread)")
+    ap.add_argument("--runtime", default="onnx", choices=("onnx", "torch"),
+                    help="how the checkpoint runs (as `chip-vla eval --runtime`; onnx is the CPU default)")
+    ap.add_argument("--compare-torch", action="store_true",
+                    help="also measure the closed loop with the torch runtime (torch_ prefixed figures)")
     ap.add_argument("--full", action="store_true", help="success over 20 trials per task (needs --full-checkpoints)")
     ap.add_argument("--full-checkpoints", default="", help="task=DIR,task=DIR")
     a = ap.parse_args()
@@ -123,18 +126,19 @@ def main() -> int:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     load0 = os.getloadavg()
     res: dict = {"task": a.task, "checkpoint": a.checkpoint}
-    res.update(closed_loop(a.checkpoint, a.task, a.seed, a.sim_seconds))
-    if a.onnx:
-        from chip_vla.model.onnx_policy import export_checkpoint
+    policy = a.checkpoint
+    if a.runtime == "onnx":
+        from chip_vla.model.onnx_policy import cached_onnx
 
-        onnx = REPO / "runs" / "bench_rollout_policy.onnx"
-        onnx.parent.mkdir(parents=True, exist_ok=True)
-        export_checkpoint(a.checkpoint, onnx)
-        res.update({f"onnx_{k}": v for k, v in closed_loop(str(onnx), a.task, a.seed, a.sim_seconds).items()})
+        policy = str(cached_onnx(a.checkpoint))
+    res["runtime"] = a.runtime
+    res.update(closed_loop(policy, a.task, a.seed, a.sim_seconds))
+    if a.compare_torch and a.runtime != "torch":
+        res.update({f"torch_{k}": v for k, v in closed_loop(a.checkpoint, a.task, a.seed, a.sim_seconds).items()})
     if not a.no_eval20:
-        res.update(eval20(a.checkpoint, a.task, a.workers, a.trials))
+        res.update(eval20(a.checkpoint, a.task, a.workers, a.trials, a.runtime))
     if a.full:
-        res.update(full(a.full_checkpoints, a.workers))
+        res.update(full(a.full_checkpoints, a.workers, a.runtime))
     res["loadavg_1m_start"], res["loadavg_1m_end"] = round(load0[0], 2), round(os.getloadavg()[0], 2)
     res["cpus"] = os.cpu_count()
     print(f"{'figure':32s} {'value':>14s}  target")

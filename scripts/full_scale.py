@@ -103,7 +103,7 @@ def main() -> int:
                     if (point / f"eval_{name}" / "eval_info.json").exists():  # done by an earlier run
                         continue
                     info = run_eval(load_task(task), PolicySpec(kind="checkpoint", checkpoint=str(point / "run"),
-                                                                compliance=comp),
+                                                                compliance=comp, runtime="onnx"),
                                     trials=a.trials, seed=EVAL_SEED, workers=a.workers,
                                     out_dir=point / f"eval_{name}", plot=False)
                     figures[f"success_{task}_n{n}_{name}"] = info.aggregated.pc_success

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 
 import numpy as np
 import pytest
 
 from chip_vla import cli, layout
+from chip_vla.model.checkpoint import resolve_checkpoint
 from chip_vla.runtime.rollout import PolicyRunner, RolloutError, RunnerConfig, check_schema, make_runner
 from chip_vla.tasks import load_task
 from chip_vla.tasks.env import TaskEnv
@@ -56,8 +58,6 @@ def test_collected_dataset_opens_in_lerobot_with_the_expert_episodes(pipeline):
 
 
 def test_collect_refuses_an_existing_dataset_and_resumes_it(pipeline, tmp_path, capsys):
-    import shutil
-
     from chip_vla.data.meta import load_chip_meta
 
     ds = tmp_path / "ds"
@@ -78,7 +78,9 @@ def test_end_to_end_collect_finetune_eval(pipeline, tmp_path, capsys):
                      "--time-limit", str(SHORT_S), "--out", str(out), "--no-progress"]) == 0
     assert "% success" in capsys.readouterr().out
     info = json.loads((out / "eval_info.json").read_text())
-    assert info["task"] == TASK and info["policy"] == f"checkpoint:{pipeline['run']}"
+    # the CLI's CPU default runs the checkpoint's cached, parity-checked ONNX export
+    ckpt = resolve_checkpoint(pipeline["run"])
+    assert info["task"] == TASK and info["policy"] == f"checkpoint:{ckpt / 'policy.onnx'}"
     eps = info["per_episode"]
     assert [e["seed"] for e in eps] == [1000, 1001] and info["aggregated"]["n_episodes"] == 2
     for e in eps:
@@ -90,6 +92,36 @@ def test_end_to_end_collect_finetune_eval(pipeline, tmp_path, capsys):
         assert e["policy_latency_ms"]["n"] == e["policy"]["queries"]
     assert info["assists"]["base_assist"] == load_task(TASK).base_assist
     assert (out / "eval_summary.png").stat().st_size > 0
+
+
+def test_onnx_runtime_is_exported_once_and_acts_as_the_torch_checkpoint(pipeline, tmp_path):
+    from chip_vla.model.onnx_policy import cached_onnx, sidecar_path
+
+    run = tmp_path / "run"
+    shutil.copytree(pipeline["run"], run, symlinks=True)
+    ckpt = resolve_checkpoint(run)
+    (ckpt / "policy.onnx").unlink(missing_ok=True)
+    spec = PolicySpec(kind="checkpoint", checkpoint=str(run), runtime="onnx").resolved()
+    onnx = ckpt / "policy.onnx"
+    assert spec.checkpoint == str(onnx) and spec.name == f"checkpoint:{onnx}"
+    assert json.loads(sidecar_path(onnx).read_text())["parity_max_abs_diff"] < 1e-3
+    first = onnx.stat().st_mtime_ns
+    assert cached_onnx(run) == onnx and onnx.stat().st_mtime_ns == first  # reused
+    w = ckpt / "model.safetensors"
+    os.utime(w, ns=(first + 10**9, first + 10**9))  # newer weights -> exported again
+    cached_onnx(run)
+    assert onnx.stat().st_mtime_ns > first
+    # the same observation and noise give the same chunk through both runtimes
+    chunks = []
+    for p in (str(run), spec.checkpoint):
+        runner = make_runner(checkpoint=p)
+        env = TaskEnv(load_task(TASK))
+        obs = env.reset(1000)
+        runner.reset(env, 1000)
+        runner.select_action(obs)
+        chunks.append(runner.executor.latest_chunk.copy())
+        env.close()
+    assert np.abs(chunks[0] - chunks[1]).max() < 1e-3
 
 
 def test_rollout_cli_writes_video_and_rrd(pipeline, tmp_path, capsys):

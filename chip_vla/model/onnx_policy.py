@@ -24,7 +24,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from chip_vla.model.checkpoint import atomic_write_bytes, load_policy, read_json, write_json
+from chip_vla.model.checkpoint import (
+    WEIGHTS_NAME,
+    atomic_write_bytes,
+    load_policy,
+    read_json,
+    resolve_checkpoint,
+    write_json,
+)
 from chip_vla.model.configuration_chip_vla import ChipVLAConfig, config_from_dict, config_to_dict
 from chip_vla.model.errors import CheckpointError, UnknownInstructionError
 from chip_vla.model.modeling_chip_vla import ActionQueueMixin, ChipVLAPolicy, prepare_observation
@@ -86,6 +93,35 @@ def export_onnx(policy: ChipVLAPolicy, out: str | Path, check: bool = True) -> d
 def export_checkpoint(checkpoint: str | Path, out: str | Path) -> dict[str, Any]:
     """``chip-vla export-onnx``: load a checkpoint (or run dir) and export it."""
     return export_onnx(load_policy(checkpoint), out)
+
+
+ONNX_CACHE_NAME = "policy.onnx"  # the cached export inside a checkpoint directory
+PARITY_TOL = 1e-3  # max abs difference (actions, un-normalised) accepted between torch and ONNX
+
+
+def cached_onnx(checkpoint: str | Path, tol: float = PARITY_TOL) -> Path:
+    """The ONNX export of a checkpoint (or run dir), made once and kept as ``<checkpoint>/policy.onnx``.
+
+    Re-exported when the weights are newer than the export. The export's torch/ONNX parity is
+    checked and kept in the sidecar (``parity_max_abs_diff``); above ``tol`` it is refused
+    (:class:`CheckpointError`: run the torch runtime instead).
+    """
+    ckpt = resolve_checkpoint(checkpoint)
+    out = ckpt / ONNX_CACHE_NAME
+    weights = ckpt / WEIGHTS_NAME
+    side = sidecar_path(out)
+    if out.exists() and side.exists() and (not weights.exists() or out.stat().st_mtime >= weights.stat().st_mtime):
+        diff = read_json(side).get("parity_max_abs_diff")
+        if diff is not None and diff <= tol:
+            return out
+    report = export_onnx(load_policy(ckpt), out)
+    meta = read_json(side)
+    meta["parity_max_abs_diff"] = report["max_abs_diff"]
+    write_json(side, meta)
+    if report["max_abs_diff"] > tol:
+        raise CheckpointError(f"{out}: the ONNX export differs from the torch checkpoint by "
+                              f"{report['max_abs_diff']:.2e} (> {tol:g}); use --runtime torch")
+    return out
 
 
 @torch.no_grad()

@@ -70,6 +70,11 @@ class ChunkExecutor:
         self.rejected = 0
         self.rejections: list[str] = []
 
+    @property
+    def latest_chunk(self) -> np.ndarray | None:
+        """The most recent accepted chunk (H, 35), or None before the first one."""
+        return self._plans[-1][1] if self._plans else None
+
     def needs_query(self, t: float) -> bool:
         """True when the policy should be queried at control time ``t`` [s]."""
         return t >= self._next_query_t - 1e-9  # after a failed query (skip) too: one horizon later

@@ -44,6 +44,7 @@ class PipelineConfig:
     # fine-tune intra-op threads. 1: on a busy 2-core machine torch's 2 spinning threads made a step 3.2x slower
     # and burn 3.5x the CPU (bench/train.py, batch 32, load 7.4-8.6: 3.6 vs 11.6 s/step); 0 = one per core
     torch_threads: int = 1
+    eval_runtime: str = "onnx"  # 'onnx' (cached export, ~2x faster chunks on a CPU) or 'torch'
     video: bool = True  # one mp4 per evaluation trial
     progress: bool = True
 
@@ -159,7 +160,8 @@ def run_pipeline(cfg: PipelineConfig, out: str | Path) -> dict[str, Any]:
     t2 = time.perf_counter()
     _log(f"3/4 evaluate {cfg.eval_trials} autonomous trials (seeds {cfg.eval_seed}..) with the "
          f"{task.time_limit_s if cfg.time_limit_s is None else cfg.time_limit_s:.0f} s limit")
-    info = run_eval(task, PolicySpec(kind="checkpoint", checkpoint=str(out / "run")), trials=cfg.eval_trials,
+    policy = PolicySpec(kind="checkpoint", checkpoint=str(out / "run"), runtime=cfg.eval_runtime)
+    info = run_eval(task, policy, trials=cfg.eval_trials,
                     seed=cfg.eval_seed, workers=cfg.workers, out_dir=out / "eval", video=cfg.video,
                     progress=cfg.progress, time_limit_s=cfg.time_limit_s)
     walls["eval_s"] = round(time.perf_counter() - t2, 1)

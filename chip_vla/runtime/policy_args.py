@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from chip_vla.tasks.policy import PolicySpec
+from chip_vla.tasks.policy import RUNTIMES, PolicySpec
 
 
 def add_policy_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,6 +28,10 @@ def add_policy_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--allow-unseen-task", action="store_true",
                    help="run a task whose instruction the checkpoint was not trained on")
     g.add_argument("--device", default="cpu", help="torch device of a checkpoint policy")
+    g.add_argument("--runtime", default=None, choices=RUNTIMES,
+                   help="how a checkpoint runs: onnx (exported once and cached as <checkpoint>/policy.onnx, "
+                        "parity-checked against torch; ~2x faster on a CPU) or torch "
+                        "(default: onnx on --device cpu, else torch)")
 
 
 def policy_spec_from_args(args: argparse.Namespace) -> PolicySpec:
@@ -40,4 +44,5 @@ def policy_spec_from_args(args: argparse.Namespace) -> PolicySpec:
     return PolicySpec(kind=kind, checkpoint=args.checkpoint, server=args.policy_server, device=args.device,
                       compliance=tuple(args.compliance) if args.compliance else None,
                       n_action_steps=args.n_action_steps, ensemble_k=args.ensemble_k,
-                      allow_unseen_task=args.allow_unseen_task, timeout_s=args.server_timeout)
+                      allow_unseen_task=args.allow_unseen_task, timeout_s=args.server_timeout,
+                      runtime=args.runtime or ("onnx" if args.device == "cpu" else "torch"))

@@ -207,6 +207,7 @@ def run_eval(task: TaskSpec, policy: PolicySpec, trials: int = 20, seed: int = 0
     """Run ``trials`` seeded episodes; writes ``eval_info.json`` (+ summary PNG, videos) to ``out_dir``."""
     t0 = time.perf_counter()
     out = Path(out_dir) if out_dir is not None else None
+    policy = policy.resolved()
     preflight(policy, task)
     cfgs = [TrialConfig(task=task, policy=policy, seed=seed + i, episode_ix=i, progress=progress,
                         video_path=str(out / "videos" / f"episode_{i:03d}_seed_{seed + i}.mp4") if video and out else None,

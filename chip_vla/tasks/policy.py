@@ -15,11 +15,12 @@ process turns into a policy with :func:`make_policy` (one policy and one sim per
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from chip_vla.tasks.spec import TaskSpec
 
 POLICY_KINDS = ("expert", "checkpoint", "server", "import")
+RUNTIMES = ("torch", "onnx")
 
 
 @dataclass(frozen=True)
@@ -34,6 +35,9 @@ class PolicySpec:
     ensemble_k: float | None = None  # learned policies: temporal ensembling exp(-k * age) (None: off)
     allow_unseen_task: bool = False  # learned policies: run a task the checkpoint was not trained on
     timeout_s: float = 2.0  # kind 'server': reply timeout [s]
+    # kind 'checkpoint': 'torch', or 'onnx' (exported once, cached as <checkpoint>/policy.onnx, parity-checked,
+    # run by onnxruntime on one thread: about 2x faster chunks on a CPU than torch, measured 12 vs 26 ms)
+    runtime: str = "torch"
 
     def __post_init__(self) -> None:
         if self.kind not in POLICY_KINDS:
@@ -42,8 +46,21 @@ class PolicySpec:
             raise ValueError("PolicySpec.checkpoint is required for kind 'checkpoint' (--checkpoint PATH)")
         if self.kind == "server" and not self.server:
             raise ValueError("PolicySpec.server is required for kind 'server' (--policy-server tcp://host:port)")
+        if self.runtime not in RUNTIMES:
+            raise ValueError(f"PolicySpec.runtime must be one of {', '.join(RUNTIMES)}, got {self.runtime!r}")
         if self.kind == "import" and (not self.target or ":" not in self.target):
             raise ValueError(f"PolicySpec.target must be 'module:Factory' for kind 'import', got {self.target!r}")
+
+    def resolved(self) -> PolicySpec:
+        """This spec with runtime 'onnx' made concrete: ``checkpoint`` becomes its cached ``.onnx`` export.
+
+        Called once in the parent before trials are spread over workers (one export, no race).
+        """
+        if self.kind != "checkpoint" or self.runtime != "onnx" or str(self.checkpoint).endswith(".onnx"):
+            return self
+        from chip_vla.model.onnx_policy import cached_onnx
+
+        return replace(self, checkpoint=str(cached_onnx(self.checkpoint)))
 
     @property
     def name(self) -> str:
@@ -82,6 +99,7 @@ def make_learned(p: PolicySpec, asynchronous: bool = False):
     """The :class:`~chip_vla.runtime.rollout.PolicyRunner` of a 'checkpoint' / 'server' spec."""
     from chip_vla.runtime.rollout import RunnerConfig, make_runner
 
+    p = p.resolved()
     cfg = RunnerConfig(n_action_steps=p.n_action_steps, ensemble_k=p.ensemble_k, compliance_override=p.compliance,
                        allow_unseen_task=p.allow_unseen_task, asynchronous=asynchronous)
     return make_runner(checkpoint=p.checkpoint if p.kind == "checkpoint" else None,
