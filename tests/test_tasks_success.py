@@ -27,6 +27,26 @@ def test_fallen():
     assert not S.robot_fallen(dataclasses.replace(UP, pelvis_height_m=0.50, pelvis_up_z=0.9))  # a squat
 
 
+def test_fallen_onto_the_board():
+    """Fallen forward onto the board: the pelvis can stay fairly upright while the torso/head rests on it."""
+    resting = dataclasses.replace(UP, pelvis_height_m=0.70, pelvis_up_z=0.93, torso_up_z=0.80, trunk_on_fixture=True)
+    assert S.robot_fallen(resting)  # pelvis criteria alone would not catch it
+    assert not S.robot_fallen(dataclasses.replace(resting, trunk_on_fixture=False))
+    # torso pitched far over (> 50 deg), no contact: fallen
+    assert S.robot_fallen(dataclasses.replace(UP, pelvis_up_z=0.95, torso_up_z=0.55))
+    # the expert's wiping lean (0.3 rad) and the box squat's lean: not fallen
+    assert not S.robot_fallen(dataclasses.replace(UP, torso_up_z=0.955))
+    assert not S.robot_fallen(dataclasses.replace(UP, pelvis_height_m=0.50, pelvis_up_z=0.9, torso_up_z=0.85))
+    # a wiping hand touching the board is not the trunk: the default (no trunk contact) stays upright
+    assert not S.robot_fallen(dataclasses.replace(UP, held=(None, "wiper"), ink_total=10, ink_left=3))
+
+
+def test_fallen_onto_the_board_ends_the_wipe():
+    ev = S.Evaluator("wipe_whiteboard", 120.0)
+    v = ev.update(dataclasses.replace(UP, held=(None, "wiper"), ink_total=10, ink_left=3, trunk_on_fixture=True))
+    assert v.done and not v.success and v.failure_mode == "fell" and v.progress == pytest.approx(0.7)
+
+
 def test_ink_all_erased():
     assert S.ink_all_erased(dataclasses.replace(UP, ink_total=20, ink_left=0))
     assert not S.ink_all_erased(dataclasses.replace(UP, ink_total=20, ink_left=1))
@@ -114,3 +134,24 @@ def test_wilson_interval():
     lo, hi = wilson_interval(0, 20)
     assert lo == 0.0 and hi == pytest.approx(0.1611, abs=1e-3)
     assert wilson_interval(20, 20)[1] == pytest.approx(1.0)
+
+
+def test_env_reports_the_torso_resting_on_the_whiteboard():
+    """TaskEnv's torso signals on the real scene: upright at reset; the trunk pushed into the board is caught."""
+    import mujoco
+
+    from chip_vla.tasks import load_task
+    from chip_vla.tasks.env import TaskEnv
+
+    env = TaskEnv(load_task("wipe_whiteboard"))
+    env.reset(0)
+    s = env.task_state()
+    assert not s.trunk_on_fixture and s.torso_up_z > 0.99 and not S.robot_fallen(s)
+    # put the pelvis where the torso and head overlap the board (surface 1.44 m ahead), upright
+    d = env.d
+    d.qpos[0] = env.spec.scene.board_x_m - 0.06
+    d.qvel[:] = 0.0
+    mujoco.mj_forward(env.m, d)
+    s = env.task_state()
+    assert s.trunk_on_fixture and s.pelvis_up_z > 0.99 and S.robot_fallen(s)
+    env.close()

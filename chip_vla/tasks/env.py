@@ -93,6 +93,11 @@ class TaskEnv:
         self._geoms = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)
                        for n in ("box_geom", "table_geom", "floor", "wiper_pad", "wiper_handle")}
         self._robot_bodies = set(range(1, self.g1.body("base_assist_anchor")))
+        # the `fell` predicate's torso signals: torso/head (and pelvis, waist) resting on a fixed prop
+        self._torso = self.g1.body("torso_link")
+        self._trunk_bodies = {self.g1.root_body, self._torso} | {self.g1.body(f"waist_{j}_link") for j in ("yaw", "roll")}
+        self._fixture_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] not in self._robot_bodies
+                               and m.body_weldid[m.geom_bodyid[g]] == 0 and g != self._geoms["floor"]}
         self.contact_peak = np.zeros(2)
         self.contact_sum = np.zeros(2)
         self.contact_steps = np.zeros(2, int)
@@ -158,7 +163,8 @@ class TaskEnv:
         hand_f = np.zeros(2)
         held_bodies = [self.grasp.objects[h].body if h else -1 for h in self.grasp.state.held]
         g = self._geoms
-        flags = {"box_table": False, "box_floor": False, "box_hand": False, "wiper_floor": False}
+        flags = {"box_table": False, "box_floor": False, "box_hand": False, "wiper_floor": False,
+                 "trunk_fixture": False}
         for i in range(d.ncon):
             c = d.contact[i]
             g1, g2 = int(c.geom1), int(c.geom2)
@@ -170,6 +176,9 @@ class TaskEnv:
                 if b1 in links or b2 in links or b1 == held_bodies[k] or b2 == held_bodies[k]:
                     hand_f[k] += fn
             pair = {g1, g2}
+            if (b1 in self._trunk_bodies and g2 in self._fixture_geoms) or (b2 in self._trunk_bodies
+                                                                            and g1 in self._fixture_geoms):
+                flags["trunk_fixture"] = True
             if g["box_geom"] in pair:
                 flags["box_table"] |= g["table_geom"] in pair
                 flags["box_floor"] |= g["floor"] in pair
@@ -197,7 +206,8 @@ class TaskEnv:
         ink = self.ink
         return TaskState(time_s=self.time_s, pelvis_height_m=self.sim.pelvis_height(), pelvis_up_z=float(R[2, 2]),
                          held=tuple(self.grasp.state.held), ink_total=ink.n_cells if ink else 0,
-                         ink_left=ink.n_left if ink else 0, wiper_on_floor=flags["wiper_floor"], **kw)
+                         ink_left=ink.n_left if ink else 0, wiper_on_floor=flags["wiper_floor"],
+                         torso_up_z=float(d.xmat[self._torso][8]), trunk_on_fixture=flags["trunk_fixture"], **kw)
 
     # ------------------------------------------------------------------ step
     def _decode(self, action: np.ndarray) -> ControlInput:

@@ -23,15 +23,23 @@ from chip_vla.tasks import props
 from chip_vla.tasks.expert_base import DT, ScriptedExpert
 
 WIPE_COMPLIANCE = 0.05
+SCRUB_COMPLIANCE = 0.02  # spot-cleaning the last cells: a stiffer hand follows the pad target (see docs/tasks.md)
 HOVER_COMPLIANCE = 0.0  # moving the tool between strokes (0.01 measured worse on seeds 1 and 18)
 PRESS_FORCE_N = 2.5  # contact force the expert aims for while wiping (erasing needs > 1 N)
 MAX_PAD_OFFSET_M = 0.12  # pad centre further than this from the wrist site: the grasp slipped, retry
 PRESS_GAIN = 0.004  # [m/N] per action: deeper target when the pad presses too lightly
+PRESS_FILTER = 0.3  # the force the regulation reacts to: exponential average over ~3 actions (0.15 s) ...
+PRESS_ERR_MAX_N = 5.0  # ... and an error bounded to +-5 N (a 10 ms impact spike is not the pressing force)
 ROW_OVERLAP = 0.7  # row spacing = overlap * pad width
 WIPE_STANCE_M = 0.32  # pelvis-to-board distance the wiping reach is laid out for (leaning makes up the rest)
 SHOULDER_ABOVE_WAIST_M = 0.25  # a torso lean of a [rad] moves the shoulders ~ a * this toward the board
 MAX_LEAN_RAD = 0.30
 REACH_MARGIN_M = 0.03  # keep the pressed wrist target this far inside the controller's reach sphere
+STEP_MIN_M = 0.015  # wipe_whiteboard: step closer when a remaining cell's pressed target is this far out of reach
+STEP_MAX_M = 0.12  # ... by at most this much per step
+STEP_OVERSHOOT_M = 0.02  # ... aiming this much past the reach sphere's edge (the gait lands short)
+MAX_STEPS = 3  # re-positioning steps per episode
+MIN_STANCE_M = 0.30  # never step the pelvis closer than this to the board
 
 
 class WipingExpert(ScriptedExpert):
@@ -136,9 +144,11 @@ class WipingExpert(ScriptedExpert):
         if height >= 0.0:
             err[2] = (self.pad_half[2] + height) - pad[2]
             self.press = 0.0
+            self.f_avg = 0.0
         else:  # pressing: regulate the pad's contact force (the operator feels/sees the wiper bite)
-            f = self.env.ink.last_force_n
-            self.press = float(np.clip(self.press + PRESS_GAIN * (PRESS_FORCE_N - f), -0.03, 0.10))
+            self.f_avg += PRESS_FILTER * (self.env.ink.last_force_n - self.f_avg)
+            err_f = float(np.clip(PRESS_FORCE_N - self.f_avg, -PRESS_ERR_MAX_N, PRESS_ERR_MAX_N))
+            self.press = float(np.clip(self.press + PRESS_GAIN * err_f, -0.03, 0.10))
             height -= self.press
         g = np.array([gain, gain, max(gain, 0.05) if height >= 0.0 else 0.0])
         diag = self.env.loop.controller.diag
@@ -158,6 +168,7 @@ class WipingExpert(ScriptedExpert):
         self.comp[self.hand] = HOVER_COMPLIANCE if compliance is None else compliance
         self.sag = np.zeros(3)
         self.press = 0.0
+        self.f_avg = 0.0
 
     def lift_off(self, depth: float, seconds: float) -> Iterator[None]:
         """Compliant, from pressed to hovering 3 cm over where the pad is, then stiffen."""
@@ -202,6 +213,7 @@ class WipingExpert(ScriptedExpert):
         """Raster passes over the ink, then spot-cleaning of what is left, until no ink is left."""
         self.sag = np.zeros(3)
         self.press = 0.0
+        self.f_avg = 0.0
         n_pass = 0
         while True:
             uv = self.remaining_uv()
@@ -210,7 +222,7 @@ class WipingExpert(ScriptedExpert):
             n_pass += 1
             if n_pass > raster_passes:
                 self.phase = "scrub"
-                self.comp[self.hand] = WIPE_COMPLIANCE
+                self.comp[self.hand] = SCRUB_COMPLIANCE
                 yield from self.scrub(depth * (1.0 + 0.2 * (n_pass - raster_passes)), speed)
                 continue
             yield from self.bring_within_reach(uv, -depth)
@@ -275,6 +287,48 @@ class HoldAndWipeExpert(WipingExpert):
 
 
 class WipeWhiteboardExpert(WipingExpert):
+    def bring_within_reach(self, uv: np.ndarray, height: float) -> Iterator[None]:
+        """Step (planner + base assist 'walk') toward the farthest of the cells ``uv`` when its pressed wrist
+        target lies beyond the right arm's reach sphere: the gait's stance is only good to ~5-10 cm, and an
+        operator steps closer rather than wiping at arm's length. Lifts the pad off first and presses it in
+        again after (the compliance it had is restored); at most :data:`MAX_STEPS` per episode."""
+        if self.n_steps >= MAX_STEPS:
+            return
+        excess = max((self.reach_excess(c, height) for c in uv), key=lambda e: float(np.linalg.norm(e)))
+        Rr = self.root_pose()[1]
+        step = (Rr @ excess)[:2]
+        n = float(np.linalg.norm(step))
+        if n < STEP_MIN_M:
+            return
+        step *= min(n + STEP_OVERSHOOT_M, STEP_MAX_M) / n
+        sc = self.spec.scene
+        root_x = float(self.env.d.xpos[self.env.g1.root_body][0])
+        step[0] = min(step[0], sc.board_x_m - MIN_STANCE_M - root_x)
+        if float(np.linalg.norm(step)) < STEP_MIN_M:
+            return
+        self.n_steps += 1
+        phase, comp = self.phase, float(self.comp[self.hand])
+        pressing = comp > 0.0
+        if pressing:
+            yield from self.lift_off(max(-height, 0.0), self.T(0.6))
+        self.phase = "step"
+        # back the pad off the board by the step toward it (plus a margin), then carry it with the path frame
+        _, R = self.board_frame()
+        back = self.wrist_in(self.hand, "world") + R[:, 2] * (0.04 + max(step[0], 0.0))
+        yield from self.move(self.T(0.8), {self.hand: (back, "world")})
+        self.hold_in("path")
+        goal = self.path_pose()[0][:2] + step
+        yield from self.walk_to(goal, 0.10)
+        self.hold_in("world")
+        # back to hovering 3 cm over where the pad is, stiff
+        yield from self.move(self.T(0.8), {self.hand: (self.site_for_pad(self.pad_target_w(self.pad_uv(), 0.03)),
+                                                       "world")})
+        self.stiffen()
+        self.phase = phase
+        if pressing:
+            self.comp[self.hand] = comp
+            yield from self.press_in(self.pad_uv(), max(-height, 0.0), self.T(0.6))
+
     def grasp_wiper(self) -> Iterator[None]:
         """Stiff right hand over the handle (fist along it, from above), close, wait for the weld."""
         env = self.env
@@ -323,6 +377,7 @@ class WipeWhiteboardExpert(WipingExpert):
 
     def script(self) -> Iterator[None]:
         self.setup_geometry()
+        self.n_steps = 0
         env, ex, sc = self.env, self.spec.expert, self.spec.scene
         self.comp[:] = [self.spec.compliance.left, 0.0]
         # walk up to the board: closed loop on the pelvis x (planner + base assist 'walk')

@@ -7,7 +7,8 @@ off the box, the board ever dropped) and decides when an episode ends:
 * success — ``wipe_whiteboard`` / ``hold_and_wipe``: every ink cell erased (``hold_and_wipe`` also
   needs the board never dropped); ``box_lift``: the box resting on the table top and released;
 * immediate failures — ``nan`` (the physics diverged or the policy returned NaN), ``bad_action``
-  (wrong action length, undecodable rotation), ``fell`` (pelvis below 0.35 m or tilted > 50°),
+  (wrong action length, undecodable rotation), ``fell`` (pelvis below 0.35 m or tilted > 50°, the
+  torso tilted > 50°, or the torso/head/pelvis resting on a fixed prop: the board, its tray, the table),
   ``board_dropped`` (the small board's weld broken/released), ``box_dropped`` (the box touches the
   floor), ``grasp_failed`` (the wiper of ``wipe_whiteboard`` fell to the floor or was lost);
 * at the time limit — ``grasp_failed`` (wiper never held / box never lifted off the stand),
@@ -22,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 FALL_HEIGHT_M = 0.35
-FALL_TILT_COS = float(np.cos(np.deg2rad(50.0)))
+FALL_TILT_COS = float(np.cos(np.deg2rad(50.0)))  # pelvis and torso
 
 
 @dataclass(frozen=True)
@@ -48,11 +49,16 @@ class TaskState:
     stand_top_z: float = 0.0
     # wipe_whiteboard: the tool
     wiper_on_floor: bool = False
+    # the torso: a robot fallen forward onto the board can rest there with its pelvis fairly upright
+    torso_up_z: float = 1.0  # z component of the torso link's z axis (1 upright)
+    trunk_on_fixture: bool = False  # torso/head, waist or pelvis in contact with a fixed prop (not the floor)
 
 
 # ----------------------------------------------------------------------------- predicates
 def robot_fallen(s: TaskState) -> bool:
-    return s.pelvis_height_m < FALL_HEIGHT_M or s.pelvis_up_z < FALL_TILT_COS
+    """Pelvis low or tilted, torso tilted, or the trunk (torso, head, pelvis) leaning on a fixed prop."""
+    return (s.pelvis_height_m < FALL_HEIGHT_M or s.pelvis_up_z < FALL_TILT_COS or s.torso_up_z < FALL_TILT_COS
+            or s.trunk_on_fixture)
 
 
 def ink_all_erased(s: TaskState) -> bool:
