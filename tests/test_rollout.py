@@ -7,6 +7,7 @@ asserted (a 4-step model on 2 demos is not meant to solve anything).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -277,5 +278,10 @@ def test_pipeline_demo_runs_every_stage_and_continues(tmp_path):
     text = (tmp_path / "report.md").read_text()
     assert "What this scale means" in text and "| phase |" in text
     assert json.loads((tmp_path / "report.json").read_text())["task"] == TASK
-    again = run_pipeline(cfg, tmp_path)  # a rerun skips the finished stages
-    assert again["collect"]["skipped"] and again["finetune"]["skipped"]
+    stamp = (tmp_path / "eval" / "eval_info.json").stat().st_mtime_ns
+    done = run_pipeline(cfg, tmp_path)  # finished: nothing runs again
+    assert done["eval"] == json.loads(json.dumps(r["eval"]))
+    assert (tmp_path / "eval" / "eval_info.json").stat().st_mtime_ns == stamp
+    more = dataclasses.replace(cfg, eval_trials=2)
+    again = run_pipeline(more, tmp_path)  # another evaluation skips the finished stages
+    assert again["collect"]["skipped"] and again["finetune"]["skipped"] and again["eval"]["n_episodes"] == 2

@@ -147,6 +147,10 @@ def run_pipeline(cfg: PipelineConfig, out: str | Path) -> dict[str, Any]:
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    done = _finished_report(cfg, out)
+    if done is not None:
+        _log(f"{out / 'report.json'}: this pipeline already ran to the end (delete the file to evaluate again)")
+        return done
     task = load_task(cfg.task)
     walls: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -180,6 +184,22 @@ def run_pipeline(cfg: PipelineConfig, out: str | Path) -> dict[str, Any]:
     (out / "report.json").write_text(json.dumps(report, indent=2, default=str))
     (out / "report.md").write_text(format_report(report, format_table(comp)))
     return report
+
+
+# the fields that make two pipeline runs the same experiment (not: workers, progress, video, runtime)
+_SAME_RUN = ("task", "demos", "demo_seed", "image_size", "train_steps", "batch_size", "model_overrides",
+             "eval_trials", "eval_seed", "time_limit_s", "keep_failures")
+
+
+def _finished_report(cfg: PipelineConfig, out: Path) -> dict[str, Any] | None:
+    """The report of a run of the same experiment in ``out`` that reached the end, else None."""
+    f = out / "report.json"
+    if not f.exists():
+        return None
+    r = json.loads(f.read_text())
+    now = json.loads(json.dumps(dataclasses.asdict(cfg), default=str))  # tuples as the file has them: lists
+    same = all(r.get("config", {}).get(k) == v for k, v in now.items() if k in _SAME_RUN)
+    return r if same and r.get("eval", {}).get("n_episodes") == cfg.eval_trials else None
 
 
 def format_report(r: dict[str, Any], comp_table: str) -> str:
