@@ -156,8 +156,10 @@ class BoxLiftExpert(ScriptedExpert):
         self.comp[:] = 0.05
         goals = {k: (self.wrists[k].pos - fwd * 0.22 + np.array([0, 0, 0.12]), "root") for k in range(2)}
         yield from self.move(self.T(1.0), goals)
-        yield from self.turn_waist(-np.pi / 2, self.T(2.0))
+        # stand up before turning back: the hands then sweep over the placed box's top (seed 10: the left hand
+        # caught its top corner on the way back and knocked it off the table)
         yield from self.move(self.T(1.0), height=0.76)
+        yield from self.turn_waist(-np.pi / 2, self.T(2.0))
         self.phase = "done"
         while True:
             yield
