@@ -32,11 +32,12 @@ def test_fallen_onto_the_board():
     resting = dataclasses.replace(UP, pelvis_height_m=0.70, pelvis_up_z=0.93, torso_up_z=0.80, trunk_on_fixture=True)
     assert S.robot_fallen(resting)  # pelvis criteria alone would not catch it
     assert not S.robot_fallen(dataclasses.replace(resting, trunk_on_fixture=False))
-    # torso pitched far over (> 50 deg), no contact: fallen
-    assert S.robot_fallen(dataclasses.replace(UP, pelvis_up_z=0.95, torso_up_z=0.55))
+    # torso pitched far over (> 60 deg), no contact: fallen; 55 deg is not (the box squat tilts it ~40 deg)
+    assert S.robot_fallen(dataclasses.replace(UP, pelvis_up_z=0.95, torso_up_z=0.45))
+    assert not S.robot_fallen(dataclasses.replace(UP, pelvis_up_z=0.95, torso_up_z=0.57))
     # the expert's wiping lean (0.3 rad) and the box squat's lean: not fallen
     assert not S.robot_fallen(dataclasses.replace(UP, torso_up_z=0.955))
-    assert not S.robot_fallen(dataclasses.replace(UP, pelvis_height_m=0.50, pelvis_up_z=0.9, torso_up_z=0.85))
+    assert not S.robot_fallen(dataclasses.replace(UP, pelvis_height_m=0.50, pelvis_up_z=0.9, torso_up_z=0.76))
     # a wiping hand touching the board is not the trunk: the default (no trunk contact) stays upright
     assert not S.robot_fallen(dataclasses.replace(UP, held=(None, "wiper"), ink_total=10, ink_left=3))
 

@@ -8,7 +8,7 @@ off the box, the board ever dropped) and decides when an episode ends:
   needs the board never dropped); ``box_lift``: the box resting on the table top and released;
 * immediate failures — ``nan`` (the physics diverged or the policy returned NaN), ``bad_action``
   (wrong action length, undecodable rotation), ``fell`` (pelvis below 0.35 m or tilted > 50°, the
-  torso tilted > 50°, or the torso/head/pelvis resting on a fixed prop: the board, its tray, the table),
+  torso tilted > 60°, or the torso/head/pelvis resting on a fixed prop: the board, its tray, the table),
   ``board_dropped`` (the small board's weld broken/released), ``box_dropped`` (the box touches the
   floor), ``grasp_failed`` (the wiper of ``wipe_whiteboard`` fell to the floor or was lost);
 * at the time limit — ``grasp_failed`` (wiper never held / box never lifted off the stand),
@@ -23,7 +23,9 @@ from dataclasses import dataclass
 import numpy as np
 
 FALL_HEIGHT_M = 0.35
-FALL_TILT_COS = float(np.cos(np.deg2rad(50.0)))  # pelvis and torso
+FALL_TILT_COS = float(np.cos(np.deg2rad(50.0)))
+# the torso: the box squat tilts it ~40 deg (pelvis pitched forward + a 0.3 rad lean), so 60 deg is a fall
+FALL_TORSO_TILT_COS = float(np.cos(np.deg2rad(60.0)))
 
 
 @dataclass(frozen=True)
@@ -57,7 +59,7 @@ class TaskState:
 # ----------------------------------------------------------------------------- predicates
 def robot_fallen(s: TaskState) -> bool:
     """Pelvis low or tilted, torso tilted, or the trunk (torso, head, pelvis) leaning on a fixed prop."""
-    return (s.pelvis_height_m < FALL_HEIGHT_M or s.pelvis_up_z < FALL_TILT_COS or s.torso_up_z < FALL_TILT_COS
+    return (s.pelvis_height_m < FALL_HEIGHT_M or s.pelvis_up_z < FALL_TILT_COS or s.torso_up_z < FALL_TORSO_TILT_COS
             or s.trunk_on_fixture)
 
 
