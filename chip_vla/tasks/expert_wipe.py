@@ -3,14 +3,17 @@
 Both experts wipe the same way (:meth:`WipingExpert.wipe`): rows across the remaining ink cells in
 the board's surface coordinates, the pad pressed ``press_depth_m`` behind the surface (the contact
 force is about depth / (1/k) plus the share of the tool's weight along the normal) with the wiping
-hand at 1/k 0.05, passes repeated over the cells still left. The pad's target is closed-loop on the
-privileged board pose (the small board moves with the holding hand) and on the pad's measured
-tangential error (an operator watching the pad corrects the sag of a compliant hand).
+hand at 1/k 0.05, then spot-cleaning of the cells still left at 1/k 0.02 (a stiffer hand follows the
+pad's target). The pad force is regulated on its ~0.15 s average (an impact spike is not the pressing
+force). The pad's target is closed-loop on the privileged board pose (the small board moves with the
+holding hand) and on the pad's measured tangential error (an operator watching the pad corrects the
+sag of a compliant hand).
 
 ``wipe_whiteboard``: walk up (planner + base assist 'walk'), stand, reach the wiper's handle with a
 stiff right hand (1/k 0), close the hand (the grasp assist welds it), lift it off the ledge, switch to
-1/k 0.05 and wipe. ``hold_and_wipe``: the board (left hand, 1/k 0.001) and the wiper (right hand) are in
-hand at reset; hover stiff, switch to 0.05, wipe.
+1/k 0.05 and wipe; step closer (planner + base assist 'walk') when a remaining cell is out of reach.
+``hold_and_wipe``: the board (left hand, 1/k 0.001) and the wiper (right hand) are in hand at reset;
+hover stiff, switch to 0.05, wipe.
 """
 
 from __future__ import annotations
