@@ -114,7 +114,11 @@ def cached_onnx(checkpoint: str | Path, tol: float = PARITY_TOL) -> Path:
         diff = read_json(side).get("parity_max_abs_diff")
         if diff is not None and diff <= tol:
             return out
-    report = export_onnx(load_policy(ckpt), out)
+    try:
+        report = export_onnx(load_policy(ckpt), out)
+    except OSError as e:  # a read-only checkpoint directory
+        raise CheckpointError(f"{out}: cannot write the ONNX export next to the checkpoint ({e}); "
+                              f"use --runtime torch, or copy the checkpoint somewhere writable") from e
     meta = read_json(side)
     meta["parity_max_abs_diff"] = report["max_abs_diff"]
     write_json(side, meta)
