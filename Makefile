@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml constraints.txt
 	@$(MAKE) --no-print-directory debs
 	@test -x $(PY) || $(PYTHON312) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c constraints.txt -e '.[dev,text]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[dev,text,ray]'
 	$(PY) -m pip install -q --no-deps unitree-sdk2py-dimos==1.0.3
 	@touch $(STAMP)
 

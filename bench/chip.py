@@ -2,7 +2,7 @@
 
 Evaluates the exported upper-body policies ``bench/chip_policies/{chip,falcon,noperturb}.onnx``
 (trained by ``python -m chip_vla.chip.train``, exported by ``python -m chip_vla.chip.export``), each
-run as the runtime's learned controller (:class:`chip_vla.runtime.learned_controller.LearnedController`)
+run as the runtime's learned controller (:class:`chip_vla.runtime.control.learned_controller.LearnedController`)
 on the fixed-base G1 upper body (:mod:`chip_vla.chip.evaluate`):
 
 * ``compliance_slope_rel_err`` — |slope - 1|, slope = coefficient of the commanded (1/k)|f| in the

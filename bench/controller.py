@@ -67,7 +67,7 @@ def _g1():
     global _G1
     if _G1 is None:
         import chip_vla  # noqa: F401 - MUJOCO_GL before mujoco
-        from chip_vla.runtime.g1 import build_model
+        from chip_vla.runtime.sim.g1 import build_model
 
         _G1 = build_model()
     return _G1
@@ -111,7 +111,7 @@ def job_both_hands(c_left: float = 0.02, c_right: float = 0.05, f_left=(0.0, 4.0
                    f_right=(0.0, -2.0, 0.0), settle_s: float = 1.5, push_s: float = 2.5, avg_s: float = 1.0) -> dict:
     """Both wrists pushed at once with different 1/k (outward along y), assist 'hold'."""
     from chip_vla.runtime import experiments as ex
-    from chip_vla.runtime.types import ControlInput
+    from chip_vla.runtime.control.types import ControlInput
 
     loop = ex.make_loop(_g1(), "hold")
     hold = ex.move_to(loop, ex.PUSH_POSE)
@@ -180,7 +180,7 @@ def _run(job) -> dict:
 def time_controller(g1, seconds: float) -> dict:
     """Standing with smooth random arm motion (assist off): controller.step alone, and sim RTF."""
     from chip_vla.runtime import experiments as ex
-    from chip_vla.runtime.types import ControlInput, ThreePoint
+    from chip_vla.runtime.control.types import ControlInput, ThreePoint
 
     loop = ex.make_loop(g1, "off")
     hold = loop.hold_input()
@@ -220,7 +220,7 @@ def time_controller(g1, seconds: float) -> dict:
 def time_render(g1, n_pairs: int) -> dict:
     import mujoco
 
-    from chip_vla.runtime.render import StereoRenderer
+    from chip_vla.runtime.sim.render import StereoRenderer
 
     d = mujoco.MjData(g1.model)
     d.qpos[:] = g1.home_qpos
@@ -285,7 +285,7 @@ def main(argv=None) -> int:
     jobs.sort(key=lambda j: -cost[j[0]](j[1]))
 
     import chip_vla  # noqa: F401
-    from chip_vla.runtime.g1 import G1ModelConfig, build_model
+    from chip_vla.runtime.sim.g1 import G1ModelConfig, build_model
 
     print(f"bench/controller.py {'--quick' if quick else '(full)'}: {len(jobs)} jobs on {args.workers} workers "
           f"({len(entries) * len(hands)} Hooke pushes, {n_seeds} tracking seeds x {track_s:g} s per 1/k, "

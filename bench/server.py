@@ -7,7 +7,7 @@ Prints a table, then ends with ONE JSON line (the last line of stdout):
   with a (16, 35) chunk: serialisation + ZMQ + schema checks, no model (target p50 <= 5 ms). With
   ``--checkpoint runs/NAME`` the same for that model (``server_roundtrip_model_ms_*``: inference included).
 * ``dds_cmd_rate_hz``: ``rt/lowcmd`` samples per second received by another process over DDS on ``lo``
-  from :class:`~chip_vla.runtime.robot_dds.DDSRobot`'s 500 Hz publisher (target 500 +- 5 %), while
+  from :class:`~chip_vla.runtime.robot.robot_dds.DDSRobot`'s 500 Hz publisher (target 500 +- 5 %), while
   this process also feeds it commands at 100 Hz; the receiving process publishes ``rt/lowstate`` at
   500 Hz (a minimal loopback robot, no physics).
   ``--controller`` feeds it from the model-based controller (100 Hz, same process) instead.
@@ -52,10 +52,10 @@ def free_port() -> int:
 
 # ----------------------------------------------------------------------------- policy server
 def roundtrip(args_extra: list[str], n: int, image_size: int = 96) -> list[float]:
-    from chip_vla.runtime.policy_client import PolicyClient
+    from chip_vla.runtime.serving.policy_client import PolicyClient
 
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-c", RUNNER, "chip_vla.runtime.cli_serve", "--host", "127.0.0.1",
+    proc = subprocess.Popen([sys.executable, "-c", RUNNER, "chip_vla.app.cli_serve", "--host", "127.0.0.1",
                              "--port", str(port), *args_extra], cwd=REPO, stdout=subprocess.PIPE, text=True)
     client = PolicyClient(f"tcp://127.0.0.1:{port}", timeout_s=60.0)
     try:
@@ -85,8 +85,8 @@ def receiver(domain: int, seconds: float) -> None:
     """Publish a constant rt/lowstate at 500 Hz; record (arrival time, max kp) of every rt/lowcmd; print JSON."""
     from unitree_sdk2py.idl.unitree_hg.msg.dds_ import LowCmd_, LowState_
 
-    from chip_vla.runtime import dds_messages as dm
-    from chip_vla.runtime.dds_io import DdsDomain
+    from chip_vla.runtime.robot import dds_messages as dm
+    from chip_vla.runtime.robot.dds_io import DdsDomain
 
     dds = DdsDomain(domain)
     reader = dds.reader("rt/lowcmd", LowCmd_, depth=4000)
@@ -112,8 +112,8 @@ def receiver(domain: int, seconds: float) -> None:
 
 
 def dds_bench(seconds: float, trials: int, controller: bool = False) -> dict:
-    from chip_vla.runtime.robot_dds import DDSRobot, RobotConfig, RobotControlLoop
-    from chip_vla.runtime.types import BaseCommand, ControlInput, MotorCommand
+    from chip_vla.runtime.control.types import BaseCommand, ControlInput, MotorCommand
+    from chip_vla.runtime.robot.robot_dds import DDSRobot, RobotConfig, RobotControlLoop
 
     domain = 200 + os.getpid() % 30
     total = 2.0 + seconds + trials * 0.6 + 2.0 + (40.0 if controller else 0.0)
@@ -122,7 +122,7 @@ def dds_bench(seconds: float, trials: int, controller: bool = False) -> dict:
     assert proc.stdout.readline().strip() == "ready"
     g1 = None
     if controller:  # build the model before the publisher starts (compiling it holds the GIL for seconds)
-        from chip_vla.runtime.g1 import build_model
+        from chip_vla.runtime.sim.g1 import build_model
 
         g1 = build_model()
     robot = DDSRobot(RobotConfig(domain_id=domain)).start()
@@ -131,7 +131,7 @@ def dds_bench(seconds: float, trials: int, controller: bool = False) -> dict:
 
     loop = hold = None
     if controller:  # the model-based controller in this process at 100 Hz (GIL contention with the publisher)
-        from chip_vla.runtime.controller import ModelBasedController
+        from chip_vla.runtime.control.controller import ModelBasedController
 
         loop = RobotControlLoop(robot, ModelBasedController(g1))
         pr = loop.reset()

@@ -23,9 +23,9 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 import torch  # noqa: E402
 
 from chip_vla.model.configuration_chip_vla import RunConfig, cpu_preset  # noqa: E402
-from chip_vla.model.data_bridge import load_training_data  # noqa: E402
-from chip_vla.model.run_logs import TRAIN_CSV, read_csv  # noqa: E402
-from chip_vla.model.training import finetune  # noqa: E402
+from chip_vla.train.data_bridge import load_training_data  # noqa: E402
+from chip_vla.train.run_logs import TRAIN_CSV, read_csv  # noqa: E402
+from chip_vla.train.training import finetune  # noqa: E402
 
 
 def main() -> int:

@@ -7,3 +7,7 @@ _os.environ.setdefault("MUJOCO_GL", "egl")
 _os.environ.setdefault("PYOPENGL_PLATFORM", _os.environ["MUJOCO_GL"])
 
 __version__ = "0.1.0"
+
+from chip_vla import _legacy as _legacy  # noqa: E402  (old module paths, one release)
+
+_legacy.install()

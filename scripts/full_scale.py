@@ -2,7 +2,7 @@
 
 For each task and each demo count N (ascending), the demonstrations are recorded once into
 ``OUT/<task>/data`` (growing: the N = 50 set is the N = 25 set plus 25 more), snapshotted into
-``OUT/<task>/n<N>/data``, and :func:`chip_vla.runtime.pipeline.run_pipeline` fine-tunes and evaluates
+``OUT/<task>/n<N>/data``, and :func:`chip_vla.app.pipeline.run_pipeline` fine-tunes and evaluates
 there (each stage skipped when done, so rerunning the same command continues). At the end a markdown
 table (``OUT/results.md``) and one JSON line with ``success_<task>_n<N>``; ``--ablations`` adds the
 ``box_lift`` policy with its compliance overridden to stiff (0, 0) and to the most compliant (0.05, 0.05).
@@ -30,7 +30,7 @@ PAPER = {"wipe_whiteboard": (60, 400), "hold_and_wipe": (80, 200), "box_lift": (
 
 def grow_demos(task: str, n: int, out: Path, workers: int) -> Path:
     """The first ``n`` successful demos of ``task`` (recorded once, shared), snapshotted for this point."""
-    from chip_vla.runtime.pipeline import PipelineConfig, _collect
+    from chip_vla.app.pipeline import PipelineConfig, _collect
 
     shared = out / task
     _collect(PipelineConfig(task=task, demos=n, workers=workers), shared)
@@ -82,7 +82,7 @@ def main() -> int:
     ap.add_argument("--out", default=str(REPO / "runs" / "full"))
     ap.add_argument("--ablations", action="store_true", help="box_lift compliance overrides (stiff, most compliant)")
     a = ap.parse_args()
-    from chip_vla.runtime.pipeline import EVAL_SEED, PipelineConfig, run_pipeline
+    from chip_vla.app.pipeline import EVAL_SEED, PipelineConfig, run_pipeline
 
     out = Path(a.out)
     figures = {}

@@ -15,9 +15,9 @@ from chip_vla.chip.hindsight import hindsight_goal
 from chip_vla.chip.ppo import ActorCritic, actor_indices
 from chip_vla.chip.reference import ReferenceConfig
 from chip_vla.chip.upper_body import UPPER
-from chip_vla.runtime.learned_controller import LearnedController
-from chip_vla.runtime.sonic_layout import ObsLayout, order_maps
-from chip_vla.runtime.types import ControlInput, Proprio, ThreePoint
+from chip_vla.runtime.control.learned_controller import LearnedController
+from chip_vla.runtime.control.sonic_layout import ObsLayout, order_maps
+from chip_vla.runtime.control.types import ControlInput, Proprio, ThreePoint
 
 SMALL = ReferenceConfig(num_clips=4, clip_s=2.0)
 

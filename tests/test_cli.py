@@ -3,7 +3,7 @@
 import subprocess
 import sys
 
-from chip_vla.cli import COMMANDS, main
+from chip_vla.app.cli import COMMANDS, main
 
 
 def test_help_lists_commands(capsys):
@@ -14,7 +14,7 @@ def test_help_lists_commands(capsys):
 
 
 def test_unknown_command_is_an_error():
-    r = subprocess.run([sys.executable, "-m", "chip_vla.cli", "fly"], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "chip_vla.app.cli", "fly"], capture_output=True, text=True)
     assert r.returncode == 2
     assert "invalid choice" in r.stderr
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from chip_vla.runtime import experiments as ex
-from chip_vla.runtime.g1 import build_model
-from chip_vla.runtime.sim import SimulationError
-from chip_vla.runtime.types import CommandError, ControlInput
+from chip_vla.runtime.control.types import CommandError, ControlInput
+from chip_vla.runtime.sim.g1 import build_model
+from chip_vla.runtime.sim.physics import SimulationError
 
 
 @pytest.fixture(scope="module")
@@ -141,9 +141,9 @@ def test_nan_in_simulation_state_stops_the_sim(g1):
 def test_unidirectional_compliance_along_hand_axis(g1):
     import dataclasses
 
-    from chip_vla.runtime.controller import ControllerConfig, ImpedanceConfig, ModelBasedController
-    from chip_vla.runtime.loop import SimControlLoop
-    from chip_vla.runtime.sim import BaseAssistConfig
+    from chip_vla.runtime.control.controller import ControllerConfig, ImpedanceConfig, ModelBasedController
+    from chip_vla.runtime.sim.loop import SimControlLoop
+    from chip_vla.runtime.sim.physics import BaseAssistConfig
 
     cfg = ControllerConfig(impedance=dataclasses.replace(ImpedanceConfig(), unidirectional=True))
     loop = SimControlLoop(g1, ModelBasedController(g1, cfg), assist=BaseAssistConfig(mode="hold"))

@@ -10,7 +10,7 @@ import pytest
 
 from chip_vla import constants as C
 from chip_vla import layout
-from chip_vla.cli import main
+from chip_vla.app.cli import main
 from chip_vla.data.meta import load_chip_meta
 from chip_vla.data.reader import open_dataset
 from chip_vla.data.summary import summarize

@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pytest
 
-from chip_vla.runtime.cli_demo import DemoConfig, format_summary, run_compliance_demo
+from chip_vla.app.cli_demo import DemoConfig, format_summary, run_compliance_demo
 
 TINY = DemoConfig(hands=("left", "right"), compliances=(0.0, 0.02), forces=(5.0,), signs=(1, -1),
                   settle_s=0.6, push_s=1.2, avg_s=0.3, recover_s=0.2, video_pushes=1, fps=10.0,
@@ -117,8 +117,8 @@ def test_config_rejects_bad_input():
 
 
 def test_cli_registry_contract():
-    from chip_vla.cli import build_parser
-    from chip_vla.runtime import cli_demo
+    from chip_vla.app import cli_demo
+    from chip_vla.app.cli import build_parser
 
     assert cli_demo.HELP and cli_demo.__doc__.splitlines()[0]
     args = build_parser(only="compliance-demo").parse_args(["compliance-demo", "--out", "x", "--forces", "2,5",

@@ -18,15 +18,15 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from chip_vla.layout import JOINT_NAMES
-from chip_vla.runtime.learned_controller import (
+from chip_vla.runtime.control.learned_controller import (
     DampingController,
     LearnedController,
     LearnedControllerConfig,
     OnnxLayoutError,
     load_learned_controller,
 )
-from chip_vla.runtime.sonic_layout import ISAACLAB_JOINT_NAMES, order_maps, sonic_gains
-from chip_vla.runtime.types import BaseCommand, ControlInput, Proprio, ThreePoint
+from chip_vla.runtime.control.sonic_layout import ISAACLAB_JOINT_NAMES, order_maps, sonic_gains
+from chip_vla.runtime.control.types import BaseCommand, ControlInput, Proprio, ThreePoint
 
 # SONIC's published arrays (gear_sonic G1 config: G1_ISAACLAB_TO_MUJOCO_DOF / G1_MUJOCO_TO_ISAACLAB_DOF)
 SONIC_I2M = [0, 3, 6, 9, 13, 17, 1, 4, 7, 10, 14, 18, 2, 5, 8, 11, 15, 19, 21, 23, 25, 27, 12, 16, 20, 22, 24, 26, 28]
@@ -126,7 +126,7 @@ def random_inputs(seed: int):
 
 def expected_targets(pr, pr_prev, cmd, base_R, prev_action_left_shoulder: float) -> dict[str, float]:
     g = sonic_gains()
-    from chip_vla.runtime.sonic_layout import SONIC_DEFAULT_JOINT_POS as D
+    from chip_vla.runtime.control.sonic_layout import SONIC_DEFAULT_JOINT_POS as D
 
     mj = JOINT_NAMES.index
     t = {}
@@ -220,9 +220,9 @@ def test_run_time_failure_latches_damping(tmp_path):
 
 def test_default_pose_policy_holds_in_the_sim(tmp_path):
     """A zero-action policy (= SONIC's default pose under PD) runs in SimControlLoop at 50 Hz without faults."""
-    from chip_vla.runtime.g1 import build_model
-    from chip_vla.runtime.loop import SimControlLoop
-    from chip_vla.runtime.sim import BaseAssistConfig
+    from chip_vla.runtime.sim.g1 import build_model
+    from chip_vla.runtime.sim.loop import SimControlLoop
+    from chip_vla.runtime.sim.physics import BaseAssistConfig
 
     g1 = build_model()
     ctrl = LearnedController(export_linear(tmp_path / "zero.onnx", np.zeros((29, 957))), g1=g1)
@@ -235,7 +235,7 @@ def test_default_pose_policy_holds_in_the_sim(tmp_path):
     for _ in range(50):
         loop.step(cmd)
     q = loop.sim.proprio().q
-    from chip_vla.runtime.sonic_layout import SONIC_DEFAULT_JOINT_POS
+    from chip_vla.runtime.control.sonic_layout import SONIC_DEFAULT_JOINT_POS
 
     assert ctrl.fault is None
     err = np.abs(q - np.array(SONIC_DEFAULT_JOINT_POS))

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from chip_vla.runtime.locomotion import LowerBodyPlanner, PlannerConfig
-from chip_vla.runtime.types import BaseCommand
+from chip_vla.runtime.control.locomotion import LowerBodyPlanner, PlannerConfig
+from chip_vla.runtime.control.types import BaseCommand
 
 DT = 0.01
 

@@ -23,10 +23,10 @@ from test_model_helpers import (  # noqa: F401 (fixture)
 from chip_vla.constants import BATCH_ACTION
 from chip_vla.model.checkpoint import load_policy, save_pretrained
 from chip_vla.model.configuration_chip_vla import RunConfig
-from chip_vla.model.data_bridge import TrainingData, check_features
 from chip_vla.model.errors import CheckpointError, ConfigError, DatasetMismatchError, OutputExistsError
 from chip_vla.model.modeling_chip_vla import ChipVLAPolicy
-from chip_vla.model.training import finetune
+from chip_vla.train.data_bridge import TrainingData, check_features
+from chip_vla.train.training import finetune
 
 pytestmark = pytest.mark.usefixtures("single_thread")
 

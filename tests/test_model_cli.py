@@ -17,7 +17,7 @@ from test_model_helpers import single_thread, tiny_config  # noqa: F401 (fixture
 
 from chip_vla import cli
 from chip_vla.model.configuration_chip_vla import config_to_dict
-from chip_vla.model.run_logs import read_csv
+from chip_vla.train.run_logs import read_csv
 
 pytest.importorskip("chip_vla.data.training")
 
@@ -70,7 +70,7 @@ def test_dataset_not_matching_the_config_is_one_clear_error(synthetic_root, tmp_
 def test_accelerate_launch_one_cpu_process(synthetic_root, tmp_path):
     cfg, out = _yaml(tmp_path), tmp_path / "runs" / "acc"
     cmd = [sys.executable, "-m", "accelerate.commands.launch", "--num_processes", "1", "--num_machines", "1",
-           "--cpu", "--mixed_precision", "no", "--dynamo_backend", "no", "-m", "chip_vla.cli",
+           "--cpu", "--mixed_precision", "no", "--dynamo_backend", "no", "-m", "chip_vla.app.cli",
            *_finetune_args(synthetic_root, out, cfg, tmp_path / "cache", "--steps", "2")]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
@@ -83,7 +83,7 @@ def test_accelerate_launch_one_cpu_process(synthetic_root, tmp_path):
 def test_two_cpu_processes_shard_the_data_and_resume(synthetic_root, tmp_path):
     """DDP over gloo with torchrun (accelerate picks the ranks up): one RNG file per rank, resume works."""
     cfg, out = _yaml(tmp_path), tmp_path / "runs" / "ddp"
-    torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "-m", "chip_vla.cli"]
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "-m", "chip_vla.app.cli"]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     for steps, extra in (("2", ()), ("4", ("--resume",))):
         res = subprocess.run([*torchrun, *_finetune_args(synthetic_root, out, cfg, tmp_path / "cache", "--steps", steps,

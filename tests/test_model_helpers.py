@@ -18,8 +18,8 @@ from chip_vla.constants import (
     BATCH_TASK_INDEX,
 )
 from chip_vla.model.configuration_chip_vla import ChipVLAConfig, TrainConfig
-from chip_vla.model.data_bridge import TrainingData
 from chip_vla.model.processor_chip_vla import NormStats
+from chip_vla.train.data_bridge import TrainingData
 
 INSTRUCTIONS = ("follow the square with the right hand", "follow the square with the left hand")
 

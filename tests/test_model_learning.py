@@ -18,7 +18,7 @@ from test_model_helpers import INSTRUCTIONS, known_data, single_thread, tiny_con
 from chip_vla.constants import BATCH_IMAGES, BATCH_INSTRUCTION, BATCH_STATE
 from chip_vla.model.checkpoint import load_policy
 from chip_vla.model.configuration_chip_vla import RunConfig
-from chip_vla.model.training import finetune
+from chip_vla.train.training import finetune
 
 STEPS = 700
 

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from chip_vla.model.run_logs import read_csv
-from chip_vla.model.sampler import StreamBatchSampler
+from chip_vla.train.run_logs import read_csv
+from chip_vla.train.sampler import StreamBatchSampler
 
 TESTS = Path(__file__).resolve().parent
 STEPS, SAVE, KILL_AT = 12, 4, 7
@@ -24,7 +24,7 @@ SCRIPT = textwrap.dedent("""
     torch.set_num_threads(1)
     from test_model_helpers import known_data, tiny_config, tiny_train
     from chip_vla.model.configuration_chip_vla import RunConfig
-    from chip_vla.model.training import finetune
+    from chip_vla.train.training import finetune
 
     out, resume, kill_at = sys.argv[1], sys.argv[2] == "1", int(sys.argv[3])
     # dropout and random shift on: resume must restore the RNG, not only weights and data order

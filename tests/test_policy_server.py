@@ -17,15 +17,15 @@ import numpy as np
 import pytest
 
 from chip_vla import layout
-from chip_vla.runtime.policy_client import (
+from chip_vla.runtime.serving.policy_client import (
     HoldingChunkSource,
     PolicyClient,
     PolicySchemaError,
     PolicyServerError,
     PolicyTimeoutError,
 )
-from chip_vla.runtime.policy_protocol import Schema
-from chip_vla.runtime.policy_server import PolicyServer, StubPolicy
+from chip_vla.runtime.serving.policy_protocol import Schema
+from chip_vla.runtime.serving.policy_server import PolicyServer, StubPolicy
 
 zmq = pytest.importorskip("zmq")
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -59,7 +59,7 @@ def test_round_trip_equals_in_process_inference(tmp_path):
 
     from chip_vla.model.checkpoint import load_policy, save_pretrained
     from chip_vla.model.modeling_chip_vla import ChipVLAPolicy
-    from chip_vla.runtime.policy_server import serve_checkpoint
+    from chip_vla.runtime.serving.policy_server import serve_checkpoint
 
     torch.manual_seed(0)
     instr = ["wipe the board", "lift the box"]
@@ -118,7 +118,7 @@ def test_server_rejects_bad_requests_by_field(stub_server, mutate, match):
 
 def test_server_answers_garbage_and_wrong_versions(stub_server):
     server, _ = stub_server
-    from chip_vla.runtime import msgpack_codec
+    from chip_vla.runtime.serving import msgpack_codec
 
     for raw, match in ((b"\xc1garbage", "not a msgpack message"),
                        (msgpack_codec.pack({"v": 2, "id": 1, "endpoint": "ping"}), "speaks protocol 1"),
@@ -135,7 +135,7 @@ def _fake_rep(reply_fn):
     stop = threading.Event()
 
     def loop():
-        from chip_vla.runtime import msgpack_codec
+        from chip_vla.runtime.serving import msgpack_codec
 
         while not stop.is_set():
             if sock.poll(50):
@@ -169,7 +169,7 @@ def test_client_rejects_a_server_with_the_wrong_schema(reply, match):
 
 SERVER_SCRIPT = textwrap.dedent("""
     import sys
-    from chip_vla.runtime.policy_server import PolicyServer, StubPolicy
+    from chip_vla.runtime.serving.policy_server import PolicyServer, StubPolicy
     s = PolicyServer(StubPolicy(), f"tcp://127.0.0.1:{sys.argv[1]}")
     print("ready", flush=True)
     s.serve_forever()
@@ -301,7 +301,7 @@ class Gr00tStandIn:
 
 
 def test_gr00t_client_against_stand_in():
-    from chip_vla.runtime.gr00t_client import Gr00tChipPolicy, Gr00tClient
+    from chip_vla.runtime.serving.gr00t_client import Gr00tChipPolicy, Gr00tClient
 
     server = Gr00tStandIn()
     client = Gr00tClient(port=server.port, timeout_ms=5000)
@@ -330,7 +330,12 @@ def test_gr00t_client_against_stand_in():
 
 
 def test_gr00t_schema_mismatch_and_server_error():
-    from chip_vla.runtime.gr00t_client import Gr00tChipPolicy, Gr00tClient, Gr00tSchemaError, Gr00tServerError
+    from chip_vla.runtime.serving.gr00t_client import (
+        Gr00tChipPolicy,
+        Gr00tClient,
+        Gr00tSchemaError,
+        Gr00tServerError,
+    )
 
     server = Gr00tStandIn(drop="action.base_height")
     client = Gr00tClient(port=server.port, timeout_ms=5000)
@@ -347,7 +352,7 @@ def test_gr00t_schema_mismatch_and_server_error():
 
 
 def test_gr00t_timeout_then_reconnect():
-    from chip_vla.runtime.gr00t_client import Gr00tClient, Gr00tTimeoutError
+    from chip_vla.runtime.serving.gr00t_client import Gr00tClient, Gr00tTimeoutError
 
     ctx = zmq.Context()
     silent = ctx.socket(zmq.REP)  # receives, never answers

@@ -11,8 +11,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from chip_vla.runtime.g1 import G1ModelConfig, StereoCameraConfig, build_model
-from chip_vla.runtime.render import Mp4Writer, RenderError, StereoRenderer, compose_frame
+from chip_vla.runtime.sim.g1 import G1ModelConfig, StereoCameraConfig, build_model
+from chip_vla.runtime.sim.render import Mp4Writer, RenderError, StereoRenderer, compose_frame
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +56,7 @@ def test_stereo_matches_mujoco_renderer(g1, data, renderer, monkeypatch):
     """Our viewport rendering gives the same pixels as mujoco.Renderer of each named camera."""
     from mujoco.rendering.classic import gl_context
 
-    from chip_vla.runtime.render import _gl_context_class
+    from chip_vla.runtime.sim.render import _gl_context_class
 
     # the reference renderer on the same backend as ours (mujoco picked its own at import time)
     monkeypatch.setattr(gl_context, "GLContext", _gl_context_class())
@@ -152,7 +152,7 @@ def test_mp4_writer_roundtrip(tmp_path, g1, data, renderer):
 
 
 def test_process_renderer_is_reused(g1, data):
-    from chip_vla.runtime.render import process_renderer
+    from chip_vla.runtime.sim.render import process_renderer
 
     a = process_renderer(g1, scene_size=(96, 128))
     assert process_renderer(g1, scene_size=(96, 128)) is a

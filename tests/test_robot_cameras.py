@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from chip_vla.runtime.cameras import (
+from chip_vla.runtime.robot.cameras import (
     CameraError,
     FakeFrameSource,
     OpenCVFrameSource,

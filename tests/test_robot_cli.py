@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-# the subcommand modules, run the way chip_vla.cli runs them (cli.py registers them by name)
+# the subcommand modules, run the way chip_vla.app.cli runs them (cli.py registers them by name)
 RUNNER = ("import argparse, importlib, sys; m = importlib.import_module(sys.argv[1]); "
           "p = argparse.ArgumentParser(); m.add_arguments(p); sys.exit(m.run(p.parse_args(sys.argv[2:])))")
 
@@ -25,11 +25,11 @@ def spawn(module: str, *args: str) -> subprocess.Popen:
 
 def test_sim_robot_process_over_dds():
     pytest.importorskip("unitree_sdk2py")
-    from chip_vla.runtime.robot_dds import DDSRobot, RobotConfig
-    from chip_vla.runtime.types import MotorCommand
+    from chip_vla.runtime.control.types import MotorCommand
+    from chip_vla.runtime.robot.robot_dds import DDSRobot, RobotConfig
 
     domain = 60 + os.getpid() % 50
-    proc = spawn("chip_vla.runtime.cli_sim_robot", "--domain", str(domain), "--duration", "4")
+    proc = spawn("chip_vla.app.cli_sim_robot", "--domain", str(domain), "--duration", "4")
     robot = DDSRobot(RobotConfig(domain_id=domain)).start()
     try:
         assert "sim-robot: G1 on DDS domain" in proc.stdout.readline()
@@ -53,13 +53,13 @@ def test_sim_robot_process_over_dds():
 def test_serve_stub_process():
     import socket
 
-    from chip_vla.runtime.policy_client import PolicyClient
-    from chip_vla.runtime.policy_server import StubPolicy
+    from chip_vla.runtime.serving.policy_client import PolicyClient
+    from chip_vla.runtime.serving.policy_server import StubPolicy
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    proc = spawn("chip_vla.runtime.cli_serve", "--stub", "--host", "127.0.0.1", "--port", str(port))
+    proc = spawn("chip_vla.app.cli_serve", "--stub", "--host", "127.0.0.1", "--port", str(port))
     client = PolicyClient(f"tcp://127.0.0.1:{port}", timeout_s=20.0)
     try:
         assert proc.stdout.readline().startswith("serving StubPolicy on tcp://127.0.0.1:")
@@ -74,6 +74,6 @@ def test_serve_stub_process():
 
 
 def test_serve_needs_a_checkpoint():
-    proc = spawn("chip_vla.runtime.cli_serve", "--port", "0")
+    proc = spawn("chip_vla.app.cli_serve", "--port", "0")
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 2 and "give --checkpoint" in out

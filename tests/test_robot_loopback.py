@@ -12,9 +12,9 @@ pytest.importorskip("unitree_sdk2py")
 pytest.importorskip("cyclonedds")
 
 from chip_vla.runtime import dds_messages as dm  # noqa: E402
-from chip_vla.runtime.robot_dds import DDSRobot, MotorLimits, RobotConfig, RobotControlLoop  # noqa: E402
-from chip_vla.runtime.sim_robot import SimRobotConfig, start_sim_robot  # noqa: E402
-from chip_vla.runtime.watchdog import WatchdogConfig  # noqa: E402
+from chip_vla.runtime.robot.robot_dds import DDSRobot, MotorLimits, RobotConfig, RobotControlLoop  # noqa: E402
+from chip_vla.runtime.robot.sim_robot import SimRobotConfig, start_sim_robot  # noqa: E402
+from chip_vla.runtime.robot.watchdog import WatchdogConfig  # noqa: E402
 
 _BASE = 120 + (os.getpid() % 50) * 2  # DDS domain ids of this test process (two per process)
 
@@ -30,7 +30,7 @@ def wait_until(pred, timeout_s: float, what: str) -> None:
 
 @pytest.fixture(scope="module")
 def g1():
-    from chip_vla.runtime.g1 import build_model
+    from chip_vla.runtime.sim.g1 import build_model
 
     return build_model()
 
@@ -43,7 +43,7 @@ def test_limits_table_matches_model(g1):
 
 
 def test_controller_through_loopback_robot_over_dds(g1):
-    from chip_vla.runtime.controller import ModelBasedController
+    from chip_vla.runtime.control.controller import ModelBasedController
 
     domain = _BASE
     handle = start_sim_robot(SimRobotConfig(domain_id=domain, assist="hold"), g1)
@@ -58,7 +58,7 @@ def test_controller_through_loopback_robot_over_dds(g1):
         np.testing.assert_allclose(pr.q, sim.d.qpos[g1.joint_qpos], atol=0.02)
         np.testing.assert_allclose(pr.base_quat, sim.d.qpos[3:7], atol=0.02)
         wait_until(lambda: robot._odom is not None, 5.0, "odometry on rt/sportmodestate")
-        from chip_vla.runtime.types import BaseCommand, ControlInput
+        from chip_vla.runtime.control.types import BaseCommand, ControlInput
 
         hold = ControlInput(targets=loop.controller.current_targets(), compliance=np.zeros(2), hands=np.zeros(2),
                             base=BaseCommand(height=float(pr.base_pos[2])))
@@ -90,7 +90,7 @@ def test_controller_through_loopback_robot_over_dds(g1):
 def test_malformed_messages_rejected_over_dds(g1):
     from unitree_sdk2py.idl.unitree_hg.msg.dds_ import LowCmd_
 
-    from chip_vla.runtime.dds_io import DdsDomain
+    from chip_vla.runtime.robot.dds_io import DdsDomain
 
     domain = _BASE + 1
     handle = start_sim_robot(SimRobotConfig(domain_id=domain, corrupt_state_crc=True), g1)

@@ -7,7 +7,7 @@ import struct
 import numpy as np
 import pytest
 
-from chip_vla.runtime import dds_messages as dm
+from chip_vla.runtime.robot import dds_messages as dm
 
 sdk = pytest.importorskip("unitree_sdk2py")
 from unitree_sdk2py.idl.default import (  # noqa: E402

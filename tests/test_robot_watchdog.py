@@ -7,8 +7,9 @@ import io
 import numpy as np
 import pytest
 
-from chip_vla.runtime import dds_messages as dm
-from chip_vla.runtime.robot_dds import (
+from chip_vla.runtime.control.types import MotorCommand
+from chip_vla.runtime.robot import dds_messages as dm
+from chip_vla.runtime.robot.robot_dds import (
     DDSRobot,
     DryRunTransport,
     MemoryTransport,
@@ -17,8 +18,7 @@ from chip_vla.runtime.robot_dds import (
     RobotError,
     evaluate_command,
 )
-from chip_vla.runtime.types import MotorCommand
-from chip_vla.runtime.watchdog import Watchdog, WatchdogConfig
+from chip_vla.runtime.robot.watchdog import Watchdog, WatchdogConfig
 
 DT = 0.002  # 500 Hz ticks
 
@@ -240,7 +240,7 @@ def test_signal_triggers_estop():
     import os
     import signal
 
-    from chip_vla.runtime.robot_dds import estop_on_signals
+    from chip_vla.runtime.robot.robot_dds import estop_on_signals
 
     robot, tr, clock = make_robot()
     previous = estop_on_signals(robot, (signal.SIGUSR1,))

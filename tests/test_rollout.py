@@ -182,7 +182,7 @@ def _drive(runner: PolicyRunner, task_id: str, seed: int, steps: int) -> tuple[T
 
 def test_failed_and_invalid_predictions_hold_the_last_plan(pipeline):
     from chip_vla.model.onnx_policy import load_any_policy
-    from chip_vla.runtime.policy_protocol import Schema
+    from chip_vla.runtime.serving.policy_protocol import Schema
 
     policy = load_any_policy(pipeline["run"])
     source = FlakySource(policy)
@@ -205,7 +205,7 @@ def test_compliance_override_replaces_the_policy_output(pipeline):
 
 
 def test_layout_and_task_errors_come_before_the_first_step(pipeline, tmp_path, capsys):
-    from chip_vla.runtime.policy_protocol import Schema
+    from chip_vla.runtime.serving.policy_protocol import Schema
 
     instr = load_task(TASK).instruction
     with pytest.raises(RolloutError, match="40-float state"):
@@ -226,7 +226,7 @@ def test_layout_and_task_errors_come_before_the_first_step(pipeline, tmp_path, c
 
 def test_policy_server_gives_the_in_process_actions_and_a_dead_server_is_held(pipeline):
     from chip_vla.model.onnx_policy import load_any_policy
-    from chip_vla.runtime.policy_server import PolicyServer
+    from chip_vla.runtime.serving.policy_server import PolicyServer
 
     server = PolicyServer(load_any_policy(pipeline["run"]), "tcp://127.0.0.1:*").start()
     try:
@@ -267,7 +267,7 @@ def _one_thread(monkeypatch):
 def test_pipeline_demo_runs_every_stage_and_continues(tmp_path):
     from conftest import TINY_MODEL
 
-    from chip_vla.runtime.pipeline import PipelineConfig, run_pipeline
+    from chip_vla.app.pipeline import PipelineConfig, run_pipeline
 
     model = {k: (tuple(v) if isinstance(v, list) else v) for k, v in TINY_MODEL.items() if k != "image_size"}
     cfg = PipelineConfig(task=TASK, demos=2, image_size=32, train_steps=2, batch_size=4, model_overrides=model,

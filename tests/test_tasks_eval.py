@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from chip_vla.cli import main as cli_main
+from chip_vla.app.cli import main as cli_main
 from chip_vla.tasks import load_task
 from chip_vla.tasks.evaluate import run_eval
 from chip_vla.tasks.policy import PolicySpec

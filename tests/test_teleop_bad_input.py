@@ -89,7 +89,7 @@ def _tree_hash(root: Path) -> str:
 
 
 def test_recording_into_another_dataset_is_refused_and_nothing_is_touched(synthetic_root, tmp_path, capsys):
-    from chip_vla.cli import main
+    from chip_vla.app.cli import main
     from chip_vla.teleop.recording import check_record_target, open_recorder
 
     before = _tree_hash(synthetic_root)

@@ -132,7 +132,7 @@ def test_cli_in_a_terminal_reports_unknown_keys_and_quits(pty_pair):
     import time
 
     master, slave = pty_pair
-    p = subprocess.Popen([sys.executable, "-m", "chip_vla.cli", "teleop", "--task", "box_lift", "--fast"],
+    p = subprocess.Popen([sys.executable, "-m", "chip_vla.app.cli", "teleop", "--task", "box_lift", "--fast"],
                          stdin=slave, stdout=slave, stderr=slave, close_fds=True)
     out = b""
 

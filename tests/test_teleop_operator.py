@@ -7,7 +7,7 @@ import pytest
 
 from chip_vla import layout
 from chip_vla.rotations import axis_angle_to_matrix, rotation_angle
-from chip_vla.runtime.types import BaseCommand, ControlInput, ThreePoint
+from chip_vla.runtime.control.types import BaseCommand, ControlInput, ThreePoint
 from chip_vla.teleop.keymap import default_keymap
 from chip_vla.teleop.operator import OperatorState, TeleopConfig
 

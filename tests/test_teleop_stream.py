@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from chip_vla.rotations import matrix_to_quat, quat_to_matrix, yaw_matrix
-from chip_vla.runtime.msgpack_codec import pack
-from chip_vla.runtime.types import ThreePoint
+from chip_vla.runtime.control.types import ThreePoint
+from chip_vla.runtime.serving.msgpack_codec import pack
 from chip_vla.teleop.sonic_message import HEADER_SIZE, PlannerMessage, decode, encode_json, encode_packed
 from chip_vla.teleop.stream import StreamConfig, StreamInput, message_to_command
 

@@ -11,7 +11,7 @@ Per policy step (50 Hz):
 3. the reward compares the new state with the **unmodified reference** at the new time
    (:func:`tracking_reward` never sees the compliance or the hindsight goal);
 4. the next observation is built in the runtime's SONIC layout (957 floats, see
-   :mod:`chip_vla.runtime.sonic_layout`): the 3-point goal there is the reference's next frame with
+   :mod:`chip_vla.runtime.control.sonic_layout`): the 3-point goal there is the reference's next frame with
    the wrist positions replaced by the hindsight goal ``g - c R^T f`` for the force about to act.
 
 Modes (the paper's Tab. I): ``chip`` (forces, sampled compliance, hindsight goal, compliance observed),
@@ -33,8 +33,8 @@ from chip_vla.chip.reference import ReferenceConfig, ReferenceLibrary, build_lib
 from chip_vla.chip.upper_body import UpperBody, apply_wrist_forces, build_upper_body, three_point_root
 from chip_vla.layout import NUM_JOINTS
 from chip_vla.rotations import matrix_to_quat
-from chip_vla.runtime.learned_controller import COMPLIANCE_OBS_SCALE, SONIC_POINT_ORDER
-from chip_vla.runtime.sonic_layout import HISTORY, ObsLayout, order_maps
+from chip_vla.runtime.control.learned_controller import COMPLIANCE_OBS_SCALE, SONIC_POINT_ORDER
+from chip_vla.runtime.control.sonic_layout import HISTORY, ObsLayout, order_maps
 
 MODES = ("chip", "falcon", "noperturb")
 ACTION_CLIP = 20.0  # = LearnedControllerConfig.action_clip

@@ -1,10 +1,10 @@
 """Evaluate an exported CHIP policy through the runtime's learned-controller backend.
 
 :class:`UpperBodySim` is the fixed-base upper body behind the runtime's interfaces: it gives a
-:class:`~chip_vla.runtime.types.Proprio` (legs at SONIC's default, pelvis still) and applies a
-:class:`~chip_vla.runtime.types.MotorCommand` (``tau = kp (q* - q) + kd (dq* - dq) + tau_ff``; the
+:class:`~chip_vla.runtime.control.types.Proprio` (legs at SONIC's default, pelvis still) and applies a
+:class:`~chip_vla.runtime.control.types.MotorCommand` (``tau = kp (q* - q) + kd (dq* - dq) + tau_ff``; the
 model's motor channels hold SONIC's kp/kd, and a command with other gains is refused). The ONNX
-policy runs inside :class:`~chip_vla.runtime.learned_controller.LearnedController`, so the
+policy runs inside :class:`~chip_vla.runtime.control.learned_controller.LearnedController`, so the
 observation is built by the runtime, not by the training env.
 
 Metrics (:class:`ChipMetrics`):
@@ -32,9 +32,9 @@ import numpy as np
 from chip_vla.chip.reference import ReferenceConfig, build_library
 from chip_vla.chip.upper_body import UPPER, UpperBody, apply_wrist_forces, build_upper_body, three_point_root
 from chip_vla.layout import NUM_JOINTS
-from chip_vla.runtime.learned_controller import LearnedController, LearnedControllerConfig
-from chip_vla.runtime.sonic_layout import SONIC_DEFAULT_JOINT_POS
-from chip_vla.runtime.types import ControlInput, MotorCommand, Proprio, ThreePoint
+from chip_vla.runtime.control.learned_controller import LearnedController, LearnedControllerConfig
+from chip_vla.runtime.control.sonic_layout import SONIC_DEFAULT_JOINT_POS
+from chip_vla.runtime.control.types import ControlInput, MotorCommand, Proprio, ThreePoint
 
 HELD_OUT_SEED = 1000  # reference seed for evaluation (training uses ReferenceConfig.seed = 0)
 

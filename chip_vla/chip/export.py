@@ -1,7 +1,7 @@
 """Export a trained upper-body policy to ONNX in the runtime's learned-controller layout.
 
 The graph takes the full SONIC 3-point observation ``obs`` (batch, 957) of
-:mod:`chip_vla.runtime.sonic_layout` — the layout :class:`~chip_vla.runtime.learned_controller.LearnedController`
+:mod:`chip_vla.runtime.control.sonic_layout` — the layout :class:`~chip_vla.runtime.control.learned_controller.LearnedController`
 builds — and returns ``actions`` (batch, 29) in IsaacLab order: the 17 waist/arm actions of the
 policy's mean, zeros for the 12 leg joints (``q* = default`` there). No upper-body variant of the
 layout is needed: the fixed-base policy reads a subset of the standard observation (its base
@@ -23,7 +23,7 @@ from torch import nn
 
 from chip_vla.chip.ppo import ActorCritic
 from chip_vla.layout import NUM_JOINTS
-from chip_vla.runtime.sonic_layout import ObsLayout, order_maps
+from chip_vla.runtime.control.sonic_layout import ObsLayout, order_maps
 
 
 class DeployPolicy(nn.Module):

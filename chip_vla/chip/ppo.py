@@ -19,7 +19,7 @@ import torch
 from torch import nn
 
 from chip_vla.layout import NUM_JOINTS
-from chip_vla.runtime.sonic_layout import ObsLayout, order_maps
+from chip_vla.runtime.control.sonic_layout import ObsLayout, order_maps
 
 
 def actor_indices(layout: ObsLayout | None = None) -> np.ndarray:

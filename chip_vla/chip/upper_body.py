@@ -1,12 +1,12 @@
 """The fixed-base G1 upper body (waist + both arms) for CHIP's small-scale training.
 
-Built from :func:`chip_vla.runtime.g1.build_spec` (mjlab's MJCF, armature, 3-point sites, motor
+Built from :func:`chip_vla.runtime.sim.g1.build_spec` (mjlab's MJCF, armature, 3-point sites, motor
 channels ``tau = ctrl - kp q - kd qdot`` with ``kd`` integrated implicitly) with the floating base
 and the 12 leg joints removed: the pelvis is welded to the world at ``PELVIS_POS`` and the legs
 are rigid (straight). 17 actuated joints remain, in chip_vla's MuJoCo order (waist yaw/roll/pitch,
 left arm 7, right arm 7). Gains are SONIC's (``kp = armature w^2``, ``kd = 2 zeta armature w``) and the
 action map is the learned controller's ``q* = default + 0.25 effort / kp * a``, so a policy trained
-here runs unchanged through :class:`chip_vla.runtime.learned_controller.LearnedController`.
+here runs unchanged through :class:`chip_vla.runtime.control.learned_controller.LearnedController`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 
 from chip_vla.layout import JOINT_NAMES, POINTS
-from chip_vla.runtime.sonic_layout import SONIC_DEFAULT_JOINT_POS, sonic_gains
+from chip_vla.runtime.control.sonic_layout import SONIC_DEFAULT_JOINT_POS, sonic_gains
 
 UPPER = np.arange(12, 29)  # MuJoCo-order indices of the waist + arm joints (17)
 UPPER_NAMES: tuple[str, ...] = tuple(JOINT_NAMES[i] for i in UPPER)
@@ -49,7 +49,7 @@ class UpperBody:
 @functools.cache
 def build_upper_body(physics_dt: float = PHYSICS_DT) -> UpperBody:
     """Compile the fixed-base upper body once per process (~5 s: mjlab import + mesh load)."""
-    from chip_vla.runtime.g1 import G1ModelConfig, build_spec
+    from chip_vla.runtime.sim.g1 import G1ModelConfig, build_spec
 
     spec = build_spec(G1ModelConfig(timestep=physics_dt))
     spec.delete(spec.joint("floating_base_joint"))

@@ -16,12 +16,12 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from chip_vla.rotations import rotation_angle
-from chip_vla.runtime.g1 import G1Model, build_model
-from chip_vla.runtime.kinematics import ARMS, JointLimits
-from chip_vla.runtime.locomotion import yaw_of
-from chip_vla.runtime.loop import SimControlLoop
-from chip_vla.runtime.sim import BaseAssistConfig
-from chip_vla.runtime.types import BaseCommand, ControlInput, ThreePoint
+from chip_vla.runtime.control.kinematics import ARMS, JointLimits
+from chip_vla.runtime.control.locomotion import yaw_of
+from chip_vla.runtime.control.types import BaseCommand, ControlInput, ThreePoint
+from chip_vla.runtime.sim.g1 import G1Model, build_model
+from chip_vla.runtime.sim.loop import SimControlLoop
+from chip_vla.runtime.sim.physics import BaseAssistConfig
 
 HANDS = ("left", "right")
 # test pose with free space on every side of both wrists (root frame) [m]

@@ -10,8 +10,8 @@ the chunk (optional temporal ensembling); the env interpolates the targets from 
 
 Chunk sources (anything with ``predict_action_chunk(obs, noise) -> (1, H, 35)``): a torch
 checkpoint or ONNX export in process (:func:`chip_vla.model.onnx_policy.load_any_policy`), chip_vla's
-policy server (:class:`~chip_vla.runtime.policy_client.PolicyClient`), Isaac-GR00T's inference
-service (:class:`~chip_vla.runtime.gr00t_client.Gr00tChipPolicy`).
+policy server (:class:`~chip_vla.runtime.serving.policy_client.PolicyClient`), Isaac-GR00T's inference
+service (:class:`~chip_vla.runtime.serving.gr00t_client.Gr00tChipPolicy`).
 
 Robustness: a prediction that fails (exception, timeout, server gone) or is invalid (wrong
 shape, NaN, undecodable rot6d) is logged and counted; the runner holds the last valid plan (and
@@ -35,8 +35,8 @@ import numpy as np
 from chip_vla import layout
 from chip_vla.constants import BATCH_IMAGES, BATCH_INSTRUCTION, BATCH_STATE, CAMERA_NAMES, FPS
 from chip_vla.runtime.chunking import ChunkConfig, ChunkExecutor
-from chip_vla.runtime.policy_protocol import Schema
-from chip_vla.runtime.types import BaseCommand, ControlInput
+from chip_vla.runtime.control.types import BaseCommand, ControlInput
+from chip_vla.runtime.serving.policy_protocol import Schema
 
 
 class RolloutError(ValueError):
@@ -255,13 +255,13 @@ def open_source(checkpoint: str | None = None, server: str | None = None, device
         policy = load_any_policy(checkpoint, device=device)
         return policy, Schema.from_policy(policy), f"checkpoint:{checkpoint}"
     if server.startswith("gr00t://"):
-        from chip_vla.runtime.gr00t_client import Gr00tChipPolicy, Gr00tClient
+        from chip_vla.runtime.serving.gr00t_client import Gr00tChipPolicy, Gr00tClient
 
         host, _, port = server.removeprefix("gr00t://").partition(":")
         client = Gr00tChipPolicy(Gr00tClient(host or "localhost", int(port or 5555),
                                              timeout_ms=int(timeout_s * 1000)))
         return client, Schema(), f"gr00t:{server}"
-    from chip_vla.runtime.policy_client import PolicyClient
+    from chip_vla.runtime.serving.policy_client import PolicyClient
 
     client = PolicyClient(server, timeout_s=timeout_s)
     try:

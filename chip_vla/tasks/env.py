@@ -20,11 +20,11 @@ import numpy as np
 
 from chip_vla import layout
 from chip_vla.constants import FPS
-from chip_vla.runtime.controller import ControllerConfig, ImpedanceConfig
-from chip_vla.runtime.g1 import G1ModelConfig, build_model
-from chip_vla.runtime.loop import SimControlLoop
-from chip_vla.runtime.sim import BaseAssistConfig, SimulationError
-from chip_vla.runtime.types import CommandError, ControlInput, blend
+from chip_vla.runtime.control.controller import ControllerConfig, ImpedanceConfig
+from chip_vla.runtime.control.types import CommandError, ControlInput, blend
+from chip_vla.runtime.sim.g1 import G1ModelConfig, build_model
+from chip_vla.runtime.sim.loop import SimControlLoop
+from chip_vla.runtime.sim.physics import BaseAssistConfig, SimulationError
 from chip_vla.tasks import props
 from chip_vla.tasks.errors import PolicyError
 from chip_vla.tasks.grasp import GraspModel
@@ -107,7 +107,7 @@ class TaskEnv:
         self._prev: ControlInput | None = None
         self.last_verdict = Verdict(False, False, None, 0.0)
         if self.render and self.renderer is None:
-            from chip_vla.runtime.render import StereoRenderer
+            from chip_vla.runtime.sim.render import StereoRenderer
 
             self.renderer = StereoRenderer(self.g1)
         elif self.renderer is not None:
@@ -115,7 +115,7 @@ class TaskEnv:
         return self.observation()
 
     def _rebind_renderer(self) -> None:
-        from chip_vla.runtime.render import StereoRenderer
+        from chip_vla.runtime.sim.render import StereoRenderer
 
         self.renderer.close()
         self.renderer = StereoRenderer(self.g1)
@@ -143,7 +143,7 @@ class TaskEnv:
         with ``render=False`` and the pair is rendered only when asked for.
         """
         if self.renderer is None:
-            from chip_vla.runtime.render import StereoRenderer
+            from chip_vla.runtime.sim.render import StereoRenderer
 
             self.renderer = StereoRenderer(self.g1)
         left, right = self.renderer.stereo(self.d)

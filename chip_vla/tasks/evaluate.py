@@ -156,13 +156,13 @@ def _bar(cfg: TrialConfig, task: TaskSpec):
 def _video(cfg: TrialConfig, env):
     if not cfg.video_path:
         return None, None
-    from chip_vla.runtime.render import Mp4Writer, StereoRenderer
+    from chip_vla.runtime.sim.render import Mp4Writer, StereoRenderer
 
     return Mp4Writer(cfg.video_path, fps=VIDEO_FPS), StereoRenderer(env.g1)
 
 
 def _write_frame(writer, renderer, env, policy, action) -> None:
-    from chip_vla.runtime.render import compose_frame
+    from chip_vla.runtime.sim.render import compose_frame
 
     left, right = renderer.stereo(env.d)
     a = np.asarray(action, float).reshape(-1)

@@ -24,7 +24,7 @@ import numpy as np
 from chip_vla.constants import FPS
 from chip_vla.layout import ACTION_DIM, COMPLIANCE_MAX, COMPLIANCE_MIN
 from chip_vla.rotations import matrix_to_rot6d
-from chip_vla.runtime.types import BaseCommand
+from chip_vla.runtime.control.types import BaseCommand
 
 DT = 1.0 / FPS
 
@@ -98,9 +98,9 @@ class ScriptedExpert:
 
     def path_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """The lower-body planner's smooth root path (xy, yaw; z = 0): a frame that does not sway with the gait."""
-        plan = self.env.loop.controller.planner
-        c, s = np.cos(plan.path_yaw), np.sin(plan.path_yaw)
-        return np.array([plan.path_xy[0], plan.path_xy[1], 0.0]), np.array([[c, -s, 0.0], [s, c, 0.0], [0, 0, 1.0]])
+        xy, yaw = self.env.loop.controller.path_pose()
+        c, s = np.cos(yaw), np.sin(yaw)
+        return np.array([xy[0], xy[1], 0.0]), np.array([[c, -s, 0.0], [s, c, 0.0], [0, 0, 1.0]])
 
     def frame_pose(self, frame: str) -> tuple[np.ndarray, np.ndarray]:
         if frame == "world":

@@ -16,7 +16,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from chip_vla.rotations import yaw_matrix
-from chip_vla.runtime.locomotion import wrap, yaw_of
+from chip_vla.runtime.control.locomotion import wrap, yaw_of
 from chip_vla.tasks import props
 from chip_vla.tasks.expert_base import ScriptedExpert, min_jerk
 from chip_vla.tasks.scenes import mass_colour

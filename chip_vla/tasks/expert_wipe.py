@@ -97,8 +97,7 @@ class WipingExpert(ScriptedExpert):
     def reach_excess(self, uv: np.ndarray, height: float) -> np.ndarray:
         """How far (root-frame vector, [m]) the wrist target for the pad at ``uv`` lies beyond the reach
         sphere of the controller (less :data:`REACH_MARGIN_M`); zero when within reach."""
-        ctrl = self.env.loop.controller
-        shoulder = ctrl.ik.d.xpos[self.env.g1.body("right_shoulder_pitch_link")]  # root frame
+        shoulder = self.env.loop.controller.reach_centres()[1]  # root frame
         _, R = self.board_frame()
         deeper = self.press if height < 0.0 else 0.0  # as track_pad: the force regulation's depth and the sag
         site_r = self.convert(self.site_for_pad(self.pad_target_w(uv, height - max(deeper, 0.0) - 0.02) + R @ self.sag),

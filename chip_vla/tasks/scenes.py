@@ -1,6 +1,6 @@
 """Seeded task scenes: what each task adds to the G1 world, and where things are at reset.
 
-One class per task kind, each a :class:`chip_vla.runtime.g1.Scene`: the constructor samples the
+One class per task kind, each a :class:`chip_vla.runtime.sim.g1.Scene`: the constructor samples the
 layout from the task spec and the seed (same seed → same layout, masses, start pose), ``populate``
 adds the props, and the env asks it for the initial qpos, the graspables and the ink.
 
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from chip_vla.runtime.g1 import G1Model, Scene, add_free_box, add_static_box
+from chip_vla.runtime.sim.g1 import G1Model, Scene, add_free_box, add_static_box
 from chip_vla.tasks import props
 from chip_vla.tasks.grasp import Graspable
 from chip_vla.tasks.ink import InkBoard, sample_cells
@@ -32,7 +32,7 @@ def mass_colour(mass: float, lo: float, hi: float) -> tuple[float, float, float,
 
 def arm_pose_for(g1: G1Model, wrist_pos_r: np.ndarray, iterations: int = 300) -> np.ndarray:
     """Joint positions (29) whose arms reach ``wrist_pos_r`` (2, 3, root frame), legs/waist as the keyframe."""
-    from chip_vla.runtime.kinematics import IKConfig, IKTargets, ReferenceIK
+    from chip_vla.runtime.control.kinematics import IKConfig, IKTargets, ReferenceIK
 
     q0 = g1.home_qpos[g1.joint_qpos]
     ik = ReferenceIK(g1, q0, IKConfig(wrist_rot_weight=0.0, iterations=4))

@@ -21,8 +21,8 @@ import numpy as np
 
 from chip_vla import layout
 from chip_vla.rotations import axis_angle_to_matrix
-from chip_vla.runtime.locomotion import PlannerConfig
-from chip_vla.runtime.types import BaseCommand, ThreePoint
+from chip_vla.runtime.control.locomotion import PlannerConfig
+from chip_vla.runtime.control.types import BaseCommand, ThreePoint
 from chip_vla.teleop.keymap import Binding
 
 if TYPE_CHECKING:

@@ -1,7 +1,7 @@
 """The preview written while recording (no display is assumed): one mp4 per episode, optionally a rerun ``.rrd``.
 
 The mp4 frame is the scene camera with the two head-camera images beside it and the status line as
-a caption (:func:`chip_vla.runtime.render.compose_frame`). The ``.rrd`` logs, per 20 Hz step, the
+a caption (:func:`chip_vla.runtime.sim.render.compose_frame`). The ``.rrd`` logs, per 20 Hz step, the
 head images, the commanded and measured wrist positions, 1/k per hand and the contact forces, on a
 ``sim_time`` timeline; open it with ``rerun FILE.rrd``.
 """
@@ -25,7 +25,7 @@ class EpisodePreview:
     def __init__(self, path: Path, fps: float, every: int = 2, scene_size: tuple[int, int] = (240, 320)) -> None:
         import av.logging
 
-        from chip_vla.runtime.render import Mp4Writer
+        from chip_vla.runtime.sim.render import Mp4Writer
 
         av.logging.set_libav_level(av.logging.ERROR)  # libx264's banner would break the terminal's status line
         if every < 1:
@@ -38,7 +38,7 @@ class EpisodePreview:
 
     def add(self, env: TaskEnv, images: dict[str, np.ndarray], caption: str) -> None:
         """Add the current sim view (every ``every``-th call)."""
-        from chip_vla.runtime.render import _resize_nearest, compose_frame
+        from chip_vla.runtime.sim.render import _resize_nearest, compose_frame
 
         self._n += 1
         if (self._n - 1) % self.every or env.renderer is None:

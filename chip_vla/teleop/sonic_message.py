@@ -129,7 +129,7 @@ def decode(data: bytes, topic: str = TOPIC) -> PlannerMessage:
         except (UnicodeDecodeError, json.JSONDecodeError) as e:
             raise MessageError("", f"is not valid JSON ({e})", "a JSON object of planner fields") from None
     else:
-        from chip_vla.runtime.msgpack_codec import CodecError, unpack
+        from chip_vla.runtime.serving.msgpack_codec import CodecError, unpack
 
         try:
             raw = unpack(body)

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from chip_vla.rotations import quat_to_matrix
-from chip_vla.runtime.types import BaseCommand, ThreePoint
+from chip_vla.runtime.control.types import BaseCommand, ThreePoint
 from chip_vla.teleop.errors import MessageError
 from chip_vla.teleop.operator import StreamCommand
 from chip_vla.teleop.sonic_message import TOPIC, PlannerMessage, decode, heading

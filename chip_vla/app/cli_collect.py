@@ -1,0 +1,96 @@
+"""Record demonstrations of a task in sim (scripted teleoperator by default) as a LeRobot v3.0 dataset.
+
+``chip-vla collect --task box_lift --episodes 50 --out data/box_lift [--workers 2] [--keep-failures] [--resume]``
+
+Episode ``i`` of attempt ``a`` uses seed ``--seed + a``; failed attempts are dropped (another seed
+is tried) unless ``--keep-failures``. Every episode is committed on its own: Ctrl-C or a kill loses
+at most the episodes in progress, and ``--resume`` continues the same dataset (same seeds
+sequence). Library: :class:`chip_vla.tasks.sim_source.TaskEpisodeSource` +
+:func:`chip_vla.data.recorder.record_episodes`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = "record task demonstrations in sim (scripted teleoperator) into a LeRobot v3.0 dataset"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", required=True, help="task id (a file tasks/<id>.toml)")
+    p.add_argument("--episodes", type=int, required=True, help="episodes the dataset should hold at the end")
+    p.add_argument("--out", required=True, help="dataset folder (must not exist, unless --resume)")
+    p.add_argument("--workers", type=int, default=1, help="sim worker processes (the main process encodes)")
+    p.add_argument("--keep-failures", action="store_true",
+                   help="keep failed episodes (flagged in episode_success); default: drop them and try the next seed")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted recording in --out")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first attempt (attempt a uses seed + a)")
+    p.add_argument("--image-size", type=int, nargs=2, default=(128, 128), metavar=("H", "W"),
+                   help="head-camera image size recorded [px]")
+    p.add_argument("--policy", default="expert", help="'expert' or 'module:Factory' (any action source)")
+    p.add_argument("--compliance", type=float, nargs=2, default=None, metavar=("LEFT", "RIGHT"),
+                   help="expert only: fixed 1/k per hand [m/N] instead of the operator's phase-wise choice")
+    p.add_argument("--time-limit", type=float, default=None, help="override the task's time limit [s]")
+    p.add_argument("--vcodec", default="libsvtav1", help="video codec (LeRobot's encoder; e.g. libsvtav1, h264)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from chip_vla.data.errors import DataError
+    from chip_vla.data.recorder import RecorderConfig, record_episodes
+    from chip_vla.tasks import TaskError, load_task
+    from chip_vla.tasks.sim_source import TaskEpisodeSource
+
+    if args.episodes < 1 or args.workers < 1:
+        print("chip-vla collect: --episodes and --workers must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        task = load_task(args.task)
+        kind, target = ("expert", None) if args.policy == "expert" else ("import", args.policy)
+        source = TaskEpisodeSource(task_id=task.id, image_size=tuple(args.image_size), policy_kind=kind,
+                                   policy_target=target, compliance=tuple(args.compliance) if args.compliance else None,
+                                   time_limit_s=args.time_limit)
+        cfg = RecorderConfig(task_id=task.id, instruction=task.instruction, image_size=tuple(args.image_size),
+                             cameras=source.cameras(), keep_failures=args.keep_failures, seed=args.seed,
+                             vcodec=args.vcodec)
+    except (TaskError, ValueError) as e:
+        print(f"chip-vla collect: {e}", file=sys.stderr)
+        return 2
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(desc=f"collect {task.id}", unit="ep", total=args.episodes)
+    stats = {"ok": 0, "failed": 0}
+
+    def on_episode(spec, res, record) -> None:
+        stats["ok" if res.success else "failed"] += 1
+        if bar is not None:
+            if record is not None:
+                bar.update(1)
+            bar.set_postfix_str(f"seed {spec.seed}: {'ok' if res.success else res.info.get('failure_mode')} "
+                                f"({stats['ok']} ok / {stats['failed']} failed)")
+
+    try:
+        s = record_episodes(source, args.out, args.episodes, cfg, resume=args.resume, workers=args.workers,
+                            on_episode=on_episode)
+    except DataError as e:
+        print(f"chip-vla collect: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"\nchip-vla collect: interrupted; the committed episodes in {args.out} are kept — "
+              f"rerun with --resume to continue", file=sys.stderr)
+        return 130
+    finally:
+        if bar is not None:
+            bar.close()
+    print(f"{s.root}: {s.episodes} episodes ({s.written} written now, {s.attempts} attempts, "
+          f"{s.failures_dropped} failed attempts dropped), {s.frames_written} frames in {s.elapsed_s:.0f} s "
+          f"({s.record_fps:.0f} frames/s); assists: base {task.base_assist}, grasp weld "
+          f"{'on' if task.grasp.assist else 'off'}")
+    if s.episodes < args.episodes:
+        print(f"chip-vla collect: only {s.episodes} of {args.episodes} episodes (the expert failed too often); "
+              f"--keep-failures keeps failed ones", file=sys.stderr)
+        return 1
+    return 0

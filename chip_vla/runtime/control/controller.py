@@ -1,0 +1,422 @@
+"""The compliant local controller (CHIP contract) — interface and the model-based implementation.
+
+Contract (DESIGN.md): each control step takes 3-point targets in the root frame, per-hand
+compliance ``c = 1/k`` [m/N], hand closure and base commands, plus proprioception, and returns
+per-motor commands. Under an external force ``f`` at a wrist the steady-state displacement is
+``c f`` (Hooke's law per hand); ``c = 0`` is the stiffest bounded mode.
+
+Model-based implementation, per control step:
+
+1. **Reference IK** (:class:`~chip_vla.runtime.control.kinematics.ReferenceIK`): ``q_ref`` tracking the
+   (saturated) targets with the pelvis fixed — arms reach the wrists, the waist orients the head,
+   the legs place the feet given by the lower-body planner. ``q_ref`` is kinematic: external
+   forces do not move it, so it is the motion the robot *means* to make.
+2. **Wrist impedance** on the actual state: ``tau = J_arm^T [K (x_d - x); K_r e_R]`` with ``K`` from
+   ``1/k`` (isotropic, or unidirectional along a hand axis), null-space posture toward ``q_ref``,
+   gravity/Coriolis compensation (``qfrc_bias``) and the feed-forward ``M qdd_ref`` of the
+   reference's own motion — so the spring answers external force, not the robot's own dynamics.
+3. **Waist**: stiff PD to ``q_ref`` plus the static load the arms' task forces put on it.
+4. **Legs**: PD to the planner's IK + gravity/contact feed-forward (weight shared by the feet).
+
+Integration: damping is the motors' ``kd`` term, which MuJoCo integrates implicitly
+(``implicitfast``); the stiffness Jacobian is linearised into the motors' ``kp`` about the state
+at the control step (``q_des = q``), so between control steps each joint still feels its own
+diagonal share of the task stiffness at the physics rate; at steady state the law is exact.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from chip_vla.layout import COMPLIANCE_MAX, COMPLIANCE_MIN
+from chip_vla.runtime.control.kinematics import (
+    ARMS,
+    LEFT_LEG,
+    LEGS,
+    RIGHT_LEG,
+    WAIST,
+    WRISTS,
+    IKConfig,
+    IKTargets,
+    ReferenceIK,
+    RobotState,
+    rot_error_w,
+)
+from chip_vla.runtime.control.locomotion import LowerBodyPlanner, PlannerConfig, PlannerOutput
+from chip_vla.runtime.control.types import ControlInput, MotorCommand, Proprio, ThreePoint
+from chip_vla.runtime.sim.g1 import G1Model
+
+log = logging.getLogger(__name__)
+
+
+class StepDiagnostics(Protocol):
+    """What a controller reports about its last step (read by the control loop, experts and logs)."""
+
+    planner: PlannerOutput | None  # the lower-body plan (None: the controller has no separate planner)
+    saturated: np.ndarray  # (29,) bool: command beyond the motor effort limit
+    warnings: list[str]  # e.g. a rejected NaN command, a clamped 1/k
+    target_clipped: np.ndarray  # (3,) bool: head / left / right target saturated to the reach envelope
+
+
+class LocalController(Protocol):
+    """One interface for every backend (model-based, learned ONNX, robot).
+
+    ``step`` is called every ``control_dt`` seconds; the loop (:class:`~chip_vla.runtime.sim.loop.SimControlLoop`
+    or the robot session) derives its physics substeps from it. ``diag`` is ``None`` before the first step.
+    """
+
+    diag: StepDiagnostics | None
+
+    @property
+    def control_dt(self) -> float: ...
+
+    def reset(self, proprio: Proprio) -> None: ...
+
+    def step(self, cmd: ControlInput, proprio: Proprio) -> MotorCommand: ...
+
+    def current_targets(self) -> ThreePoint:
+        """The 3-point poses (root frame) the controller holds now: a hold target after ``reset``."""
+        ...
+
+    def reach_centres(self) -> np.ndarray:
+        """(2, 3) root-frame centres of the left / right wrist reach spheres (the shoulders of the reference)."""
+        ...
+
+    def path_pose(self) -> tuple[np.ndarray, float]:
+        """The lower-body planner's smooth root path in the world: (xy (2,), yaw [rad]); no gait sway."""
+        ...
+
+
+@dataclass(frozen=True)
+class ReachEnvelope:
+    """Box (root frame) and radius from the shoulder that wrist targets are saturated to."""
+
+    lo: tuple[float, float, float] = (-0.15, -0.70, -0.45)
+    hi: tuple[float, float, float] = (0.70, 0.70, 0.70)
+    max_reach: float = 0.52  # from the shoulder pitch joint [m]
+    head_lo: tuple[float, float, float] = (-0.25, -0.30, 0.15)
+    head_hi: tuple[float, float, float] = (0.30, 0.30, 0.60)
+
+
+@dataclass(frozen=True)
+class ImpedanceConfig:
+    """Wrist impedance."""
+
+    k_max: float = 4000.0  # stiffest translational stiffness (1/k = 0) [N/m]
+    k_min: float = 1.0 / COMPLIANCE_MAX  # softest, at 1/k = 0.05 [N/m]
+    k_rot: float = 25.0  # rotational stiffness [N m/rad]
+    max_force: float = 40.0  # spring force bound [N] (the arm motors saturate beyond ~this)
+    zeta: float = 0.9  # damping ratio of the translational spring
+    rot_damping: float = 0.6  # [N m s/rad]
+    eff_mass: float = 1.2  # effective hand mass for the damping law [kg]
+    min_joint_damping: float = 0.3  # [N m s/rad] null-space (elbow swivel) damping
+    null_stiffness: float = 6.0  # null-space posture stiffness [N m/rad]
+    unidirectional: bool = False  # compliant only along `axis` (hand frame), stiff across
+    axis: tuple[float, float, float] = (0.0, 0.0, 1.0)  # hand-frame axis of the compliant direction
+    damper_alpha: tuple[float, float] = (0.0, 0.0)  # target damper alpha per hand (0 = off)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Model-based compliant controller."""
+
+    control_dt: float = 0.01  # control period [s] (physics steps in between; the arm coupling runs every step)
+    impedance: ImpedanceConfig = field(default_factory=ImpedanceConfig)
+    ik: IKConfig = field(default_factory=IKConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    reach: ReachEnvelope = field(default_factory=ReachEnvelope)
+    waist_kp: float = 600.0  # [N m/rad]
+    waist_kd: float = 12.0
+    # leg PD gains per joint (hip pitch, roll, yaw, knee, ankle pitch, ankle roll) [N m/rad], [N m s/rad];
+    # the ankles must be stiffer than the inverted pendulum (m g l ~ 240 N m/rad for both feet).
+    leg_kp: tuple[float, ...] = (300.0, 300.0, 200.0, 350.0, 300.0, 150.0)
+    leg_kd: tuple[float, ...] = (6.0, 6.0, 4.0, 8.0, 5.0, 3.0)
+    ff_accel: bool = True  # feed-forward M * qdd_ref of the reference motion
+    accel_filter: float = 0.3  # low-pass factor on qdd_ref (0..1, 1 = none)
+
+    def __post_init__(self) -> None:
+        if not 0.001 <= self.control_dt <= 0.05:
+            raise ValueError(f"ControllerConfig.control_dt must be in [0.001, 0.05] s, got {self.control_dt}")
+
+
+@dataclass
+class ControllerDiagnostics:
+    """What the last step did (for logs, tests and the sim's assist)."""
+
+    q_ref: np.ndarray
+    wrist_target_r: np.ndarray  # (2, 3) wrist targets after saturation/damper
+    stiffness: np.ndarray  # (2,) translational stiffness used [N/m]
+    saturated: np.ndarray  # (29,) bool: command beyond the motor effort limit
+    target_clipped: np.ndarray  # (3,) bool: target saturated to the envelope
+    planner: PlannerOutput | None = None
+    warnings: list[str] = field(default_factory=list)
+
+
+def clamp_compliance(c: np.ndarray) -> tuple[np.ndarray, bool]:
+    c = np.asarray(c, float)
+    out = np.minimum(np.maximum(c, COMPLIANCE_MIN), COMPLIANCE_MAX)
+    # float32 policies and interpolation give 0.05 + 1e-9: rounding, not a command out of range to warn about
+    return out, bool(np.any(np.abs(out - c) > 1e-6))
+
+
+class ModelBasedController:
+    """Task-space impedance arms + IK waist + planner legs, on the MuJoCo model of the G1."""
+
+    def __init__(self, g1: G1Model, config: ControllerConfig | None = None, q_nominal: np.ndarray | None = None):
+        self.cfg = config or ControllerConfig()
+        self.g1 = g1
+        self.state = RobotState(g1)
+        qn = g1.home_qpos[g1.joint_qpos] if q_nominal is None else q_nominal
+        self.ik = ReferenceIK(g1, qn, self.cfg.ik)
+        # foot-site height above the floor when standing flat at the keyframe
+        import mujoco
+
+        d = mujoco.MjData(g1.model)
+        d.qpos[:] = g1.home_qpos
+        mujoco.mj_kinematics(g1.model, d)
+        fs = [mujoco.mj_name2id(g1.model, mujoco.mjtObj.mjOBJ_SITE, n) for n in ("left_foot", "right_foot")]
+        sole = min(d.geom_xpos[i][2] - g1.model.geom_size[i][0] for i in range(g1.model.ngeom)
+                   if "foot" in g1.model.geom(i).name and g1.model.geom_bodyid[i] > 0)
+        self.foot_site_height = float(np.mean([d.site_xpos[i][2] for i in fs]) - sole)
+        self.planner = LowerBodyPlanner(self.cfg.planner, self.foot_site_height)
+        self.effort = np.array([m.effort_limit for m in g1.motors])
+        # reach is measured from the shoulders of the current reference (they move with the waist)
+        self._shoulder_bodies = [g1.body(f"{s}_shoulder_pitch_link") for s in ("left", "right")]
+        self.diag: ControllerDiagnostics | None = None
+        self._q_ref_prev: np.ndarray | None = None
+        self._dq_ref_prev = np.zeros(29)
+        self._ddq_ref = np.zeros(29)
+        self._last_valid: ControlInput | None = None
+        r = self.cfg.reach
+        self._reach_lo, self._reach_hi = np.array(r.lo), np.array(r.hi)
+        self._head_lo, self._head_hi = np.array(r.head_lo), np.array(r.head_hi)
+        self._eye3, self._eye6, self._eye7 = np.eye(3), np.eye(6), np.eye(7)
+        self._leg_kp = np.tile(self.cfg.leg_kp, 2)
+        self._leg_kd = np.tile(self.cfg.leg_kd, 2)
+        self._damper_target = np.zeros((2, 3))
+        self._prev_cmd_wrist = np.zeros((2, 3))
+
+    # ------------------------------------------------------------------ lifecycle
+    def reset(self, proprio: Proprio) -> None:
+        self._update_state(proprio)
+        self.ik.reset(proprio.q)
+        feet = np.stack([self.state.d.site_xpos[self.state.foot[n]].copy() for n in ("left_foot", "right_foot")])
+        feet[:, 2] = self.foot_site_height
+        from chip_vla.runtime.control.locomotion import yaw_of
+
+        self.planner.reset(feet, yaw_of(self.state.root_rot_w), float(self.state.root_pos_w[2]))
+        self._q_ref_prev = None
+        self._dq_ref_prev[:] = 0
+        self._ddq_ref[:] = 0
+        self._last_valid = None
+        for k, name in enumerate(WRISTS):
+            p, _ = self.ik.pose_r(self.ik.site[name])
+            self._damper_target[k] = p
+            self._prev_cmd_wrist[k] = p
+
+    def current_targets(self) -> ThreePoint:
+        """The 3-point poses of the reference (root frame): a hold target after reset."""
+        pos, rot = [], []
+        for n in ("head", *WRISTS):
+            p, R = self.ik.pose_r(self.ik.site[n])
+            pos.append(p)
+            rot.append(R)
+        return ThreePoint(np.array(pos), np.array(rot))
+
+    @property
+    def control_dt(self) -> float:
+        return self.cfg.control_dt
+
+    def reach_centres(self) -> np.ndarray:
+        return np.array([self.ik.d.xpos[b] for b in self._shoulder_bodies])  # root frame: the IK's pelvis is the origin
+
+    def path_pose(self) -> tuple[np.ndarray, float]:
+        return self.planner.path_xy.copy(), float(self.planner.path_yaw)
+
+    def _update_state(self, pr: Proprio) -> None:
+        self.state.update(pr.q, pr.dq, pr.base_pos, pr.base_quat, pr.base_linvel, pr.base_angvel)
+
+    # ------------------------------------------------------------------ safety
+    def _saturate(self, t: ThreePoint) -> tuple[ThreePoint, np.ndarray]:
+        r = self.cfg.reach
+        out = t.copy()
+        clipped = np.zeros(3, bool)
+        hp = np.minimum(np.maximum(out.pos[0], self._head_lo), self._head_hi)
+        clipped[0] = bool(np.any(hp != out.pos[0]))
+        out.pos[0] = hp
+        for k in range(2):
+            p = np.minimum(np.maximum(out.pos[1 + k], self._reach_lo), self._reach_hi)
+            shoulder = self.ik.d.xpos[self._shoulder_bodies[k]]  # root frame (the IK's pelvis is the origin)
+            v = p - shoulder
+            n = float(np.linalg.norm(v))
+            if n > r.max_reach:
+                p = shoulder + v * (r.max_reach / n)
+            clipped[1 + k] = bool(np.any(np.abs(p - out.pos[1 + k]) > 1e-9))
+            out.pos[1 + k] = p
+        return out, clipped
+
+    # ------------------------------------------------------------------ step
+    def step(self, cmd: ControlInput, proprio: Proprio) -> MotorCommand:
+        cfg = self.cfg
+        imp = cfg.impedance
+        warnings: list[str] = []
+        if not (np.all(np.isfinite(cmd.targets.pos)) and np.all(np.isfinite(cmd.targets.rot))
+                and np.all(np.isfinite(cmd.compliance)) and np.all(np.isfinite(cmd.hands))):
+            if self._last_valid is None:
+                raise ValueError("first controller command contains NaN/inf; nothing valid to hold")
+            warnings.append("non-finite command rejected: holding the last valid targets")
+            cmd = self._last_valid
+        else:
+            self._last_valid = cmd
+        comp, was_clamped = clamp_compliance(cmd.compliance)
+        if was_clamped:
+            warnings.append(f"compliance {np.round(cmd.compliance, 4).tolist()} clamped to "
+                            f"[{COMPLIANCE_MIN}, {COMPLIANCE_MAX}] m/N")
+            log.warning(warnings[-1])
+        self._update_state(proprio)
+        st = self.state
+        targets, clipped = self._saturate(cmd.targets)
+
+        # target damper g_t = a x_eef + (1 - a) g_{t-1} (per hand; moves with the commanded target)
+        R_rw = st.root_rot_w
+        p_rw = st.root_pos_w
+        for k, name in enumerate(WRISTS):
+            a = imp.damper_alpha[k]
+            if a > 0:
+                x_r = R_rw.T @ (st.d.site_xpos[st.site[name]] - p_rw)
+                self._damper_target[k] += targets.pos[1 + k] - self._prev_cmd_wrist[k]
+                self._damper_target[k] = a * x_r + (1 - a) * self._damper_target[k]
+                self._prev_cmd_wrist[k] = targets.pos[1 + k].copy()
+                targets.pos[1 + k] = self._damper_target[k]
+            else:
+                self._damper_target[k] = targets.pos[1 + k]
+                self._prev_cmd_wrist[k] = targets.pos[1 + k].copy()
+
+        # lower-body plan and reference IK
+        feet_meas = np.stack([st.d.site_xpos[st.foot[n]] for n in ("left_foot", "right_foot")])
+        plan = self.planner.update(cmd.base, st.com_w(), st.com_vel_w(), p_rw, cfg.control_dt, feet_meas)
+        ik_t = IKTargets(head_pos=targets.pos[0], head_rot=targets.rot[0], wrist_pos=targets.pos[1:3],
+                         wrist_rot=targets.rot[1:3], foot_pos=plan.foot_pos_r, foot_rot=plan.foot_rot_r)
+        q_ref = self.ik.solve(ik_t)
+        if self._q_ref_prev is None:
+            dq_ref = np.zeros(29)
+        else:
+            dq_ref = (q_ref - self._q_ref_prev) / cfg.control_dt
+        ddq = (dq_ref - self._dq_ref_prev) / cfg.control_dt
+        self._ddq_ref += cfg.accel_filter * (ddq - self._ddq_ref)
+        self._q_ref_prev = q_ref.copy()
+        self._dq_ref_prev = dq_ref.copy()
+
+        q = proprio.q
+        dof = self.g1.joint_dof
+        bias = st.bias()[dof]
+        if cfg.ff_accel:
+            acc = np.zeros(self.g1.model.nv)
+            acc[dof] = self._ddq_ref
+            acc[dof[LEGS]] = 0.0
+            ff_inertia = st.mass_times(acc)[dof]
+        else:
+            ff_inertia = np.zeros(29)
+
+        kp = np.zeros(29)
+        kd = np.zeros(29)
+        tau = np.zeros(29)
+        q_des = q.copy()
+        dq_des = dq_ref.copy()
+        stiff = np.zeros(2)
+        waist_load = np.zeros(3)
+        coupling: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+        # ---- arms: task-space impedance
+        for k, (name, cols) in enumerate(zip(WRISTS, ARMS, strict=True)):
+            sid = st.site[name]
+            x_w, R_w = st.site_pose_w(sid)
+            p_ref_r, R_ref_r = self.ik.pose_r(self.ik.site[name])
+            # desired pose: the reachable reference pose, expressed in the world via the actual root
+            x_d = p_rw + R_rw @ p_ref_r
+            R_d = R_rw @ R_ref_r
+            c = float(comp[k])
+            k_c = imp.k_max if c <= 1.0 / imp.k_max else 1.0 / c
+            stiff[k] = k_c
+            if imp.unidirectional:
+                n = R_w @ np.asarray(imp.axis, float)
+                n /= np.linalg.norm(n)
+                P = np.outer(n, n)
+                K = k_c * P + imp.k_max * (self._eye3 - P)
+            else:
+                K = k_c * self._eye3
+            jp, jr = st.jac_site(sid)
+            Jp = jp[:, dof[cols]]
+            Jr = jr[:, dof[cols]]
+            F = K @ (x_d - x_w)
+            fn = float(np.linalg.norm(F))
+            if fn > imp.max_force:  # bounded spring force (a stiff switch far from the target)
+                F *= imp.max_force / fn
+            M_rot = imp.k_rot * rot_error_w(R_d, R_w)
+            tau_task = Jp.T @ F + Jr.T @ M_rot
+            # null-space posture (statically consistent projector)
+            # (near-)exact projector onto the null space of J: a visibly regularised one (1e-4) leaked
+            # ~1 N into the task near singular directions and broke the law by 20 %
+            J = np.vstack([Jp, Jr])
+            N = self._eye7 - J.T @ np.linalg.solve(J @ J.T + 1e-10 * self._eye6, J)
+            tau_null = N @ (imp.null_stiffness * (q_ref[cols] - q[cols]))
+            tau[cols] = tau_task + tau_null + bias[cols] + ff_inertia[cols]
+            # linearised stiffness and the damping law as motor gains
+            Kq = Jp.T @ K @ Jp + imp.k_rot * (Jr.T @ Jr) + imp.null_stiffness * N
+            kp[cols] = np.maximum(np.diag(Kq), 0.0)
+            d_lin = 2.0 * imp.zeta * np.sqrt(np.diag(K) * imp.eff_mass)  # per world axis
+            Dq = Jp.T @ (d_lin[:, None] * Jp) + imp.rot_damping * (Jr.T @ Jr) + imp.min_joint_damping * N
+            kd[cols] = np.diag(Dq)
+            C, E = Kq.copy(), Dq.copy()
+            np.fill_diagonal(C, 0.0)
+            np.fill_diagonal(E, 0.0)
+            coupling.append((cols, C, E))
+            # static load the task force puts on the waist
+            waist_load += jp[:, dof[WAIST]].T @ F + jr[:, dof[WAIST]].T @ M_rot
+
+        # ---- waist: stiff PD to the head IK + load compensation
+        w = WAIST
+        q_des[w] = q_ref[w]
+        kp[w] = cfg.waist_kp
+        kd[w] = cfg.waist_kd
+        tau[w] = bias[w] + ff_inertia[w] + waist_load
+
+        # ---- legs: PD to the planner IK + gravity/contact feed-forward
+        q_des[LEGS] = q_ref[LEGS]
+        kp[LEGS] = self._leg_kp
+        kd[LEGS] = self._leg_kd
+        tau[LEGS] = self._leg_feedforward(plan)[LEGS]
+
+        saturated = np.abs(tau) > self.effort
+        self.diag = ControllerDiagnostics(q_ref=q_ref, wrist_target_r=targets.pos[1:3].copy(), stiffness=stiff,
+                                          saturated=saturated, target_clipped=clipped, planner=plan,
+                                          warnings=warnings)
+        return MotorCommand(q=q_des, dq=dq_des, kp=kp, kd=kd, tau=tau, coupling=coupling)
+
+    def _leg_feedforward(self, plan: PlannerOutput) -> np.ndarray:
+        """Leg torques that hold the body's weight, shared by the feet in contact."""
+        st = self.state
+        dof = self.g1.joint_dof
+        W = st.total_mass * 9.81
+        com = st.com_w()
+        feet = [st.d.site_xpos[st.foot[n]] for n in ("left_foot", "right_foot")]
+        if plan.stepping and self.planner.swing >= 0:
+            share = np.zeros(2)
+            share[1 - self.planner.swing] = 1.0
+        else:
+            a, b = feet[0][:2], feet[1][:2]
+            ab = b - a
+            s = min(max(float(np.dot(com[:2] - a, ab)) / max(float(np.dot(ab, ab)), 1e-6), 0.0), 1.0)
+            share = np.array([1.0 - s, s])
+        tau = st.bias()[dof].copy()
+        for k, n in enumerate(("left_foot", "right_foot")):
+            jp, _ = st.jac_site(st.foot[n])
+            tau -= jp[2, dof] * (share[k] * W)
+        out = np.zeros(29)
+        out[LEFT_LEG] = tau[LEFT_LEG]
+        out[RIGHT_LEG] = tau[RIGHT_LEG]
+        return out

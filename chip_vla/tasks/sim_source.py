@@ -1,0 +1,97 @@
+"""An episode source that runs a task in sim with an action source (the scripted teleoperator by default).
+
+:class:`TaskEpisodeSource` is what ``chip-vla collect`` records: for episode seed ``s`` it builds the
+task's :class:`~chip_vla.tasks.env.TaskEnv` (stereo pair rendered at ``image_size`` every 20 Hz
+step), runs the policy (``chip_vla.tasks.policy.PolicySpec``: the expert, or any importable action
+source) and yields one :class:`~chip_vla.data.source.Frame` per step:
+
+* ``left``/``right``/``state``: the observation the action was chosen from (time t);
+* ``action``: the 35-float action emitted at t;
+* ``contact_force``: per-hand normal contact force at t [N];
+* ``assists``: ``base_assist`` engaged at t (the weld holds the pelvis), ``grasp_assist`` a weld
+  grasp holds an object at t.
+
+It returns an :class:`~chip_vla.data.source.EpisodeResult` with the evaluator's verdict; ``info``
+holds ``failure_mode``, ``time_s``, ``seed``, the seeded layout and the expert's phase timeline
+(``phases``: ``[[first_frame, name], ...]``, used by the per-phase compliance metric).
+
+It is a frozen dataclass of plain values, so ``record_episodes(..., workers=2)`` can pickle it
+into worker processes (one sim and one GL context per process).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from chip_vla.data.source import EpisodeResult, EpisodeSpec, Frame
+
+
+@dataclass(frozen=True)
+class TaskEpisodeSource:
+    """Run ``task_id`` with ``policy`` and yield its frames (see module doc)."""
+
+    task_id: str  # a task id (tasks/<id>.toml)
+    image_size: tuple[int, int] = (128, 128)  # (H, W) of each recorded head-camera image [px]
+    policy_kind: str = "expert"  # chip_vla.tasks.policy.PolicySpec.kind
+    policy_target: str | None = None  # "module:Factory" for policy_kind "import"
+    compliance: tuple[float, float] | None = None  # expert only: fixed 1/k per hand (ablation demos)
+    time_limit_s: float | None = None  # override the task's time limit (short test episodes)
+
+    def __post_init__(self) -> None:
+        if len(self.image_size) != 2 or min(self.image_size) < 8:
+            raise ValueError(f"TaskEpisodeSource.image_size must be (H, W) >= 8 px, got {self.image_size}")
+
+    def cameras(self):
+        """The stereo pair's intrinsics/extrinsics for ``meta/chip_vla.json``."""
+        from chip_vla.data.features import stereo_pair
+        from chip_vla.runtime.sim.g1 import StereoCameraConfig
+
+        c = StereoCameraConfig()
+        h, w = self.image_size
+        return stereo_pair(w, h, vfov_deg=c.fovy_deg, baseline_m=c.baseline_m, pitch_down_deg=c.pitch_down_deg)
+
+    def __call__(self, spec: EpisodeSpec) -> Iterator[Frame]:
+        from chip_vla.runtime.sim.g1 import G1ModelConfig, StereoCameraConfig
+        from chip_vla.tasks import load_task
+        from chip_vla.tasks.env import TaskEnv
+        from chip_vla.tasks.evaluate import plain_layout
+        from chip_vla.tasks.policy import PolicySpec, make_policy
+
+        task = load_task(self.task_id)
+        if self.time_limit_s is not None:
+            task = dataclasses.replace(task, time_limit_s=float(self.time_limit_s))
+        seed = int(spec.seed if spec.seed is not None else spec.attempt)
+        policy = make_policy(PolicySpec(kind=self.policy_kind, target=self.policy_target,
+                                        compliance=self.compliance), task)
+        h, w = self.image_size
+        env = TaskEnv(task, G1ModelConfig(cameras=StereoCameraConfig(width=w, height=h)), render=True)
+        phases: list[list] = []
+        res = None
+        try:
+            obs = env.reset(seed)
+            policy.reset(env, seed)
+            while True:
+                action = np.asarray(policy.select_action(obs), dtype=np.float64).reshape(-1)
+                phase = str(getattr(policy, "phase", ""))
+                if phase and (not phases or phases[-1][1] != phase):
+                    phases.append([env.steps, phase])
+                assists = np.array([float(env.sim.assist_active), float(any(h is not None for h in env.grasp.state.held))])
+                yield Frame(left=obs.images["left"], right=obs.images["right"], state=obs.state.astype(np.float32),
+                            action=action.astype(np.float32), contact_force=env.last_contact.astype(np.float32),
+                            assists=assists.astype(np.float32))
+                res = env.step(action)
+                if res.done:
+                    break
+                obs = res.obs
+        finally:
+            env.close()
+        info = {"failure_mode": None if res.success else res.failure_mode, "reason": res.reason,
+                "time_s": round(env.time_s, 3), "seed": seed, "policy": self.policy_kind, "phases": phases,
+                "peak_contact_force_n": [float(v) for v in env.contact_peak],
+                "layout": plain_layout(env.scene.layout_dict())}
+        return EpisodeResult(success=bool(res.success), instruction=task.instruction, info=info)
+
