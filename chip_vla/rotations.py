@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from chip_vla.errors import ChipVlaError
+
 _EPS = 1e-9
 
 
-class RotationError(ValueError):
+class RotationError(ChipVlaError, ValueError):
     """A rotation that cannot be decoded (degenerate rot6d, zero quaternion, ...)."""
 
 

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from chip_vla.errors import ChipVlaError
+
 EVAL_SEED = 1000  # evaluation seeds start here; demonstrations use 0, 1, ...
 
 
@@ -57,7 +59,7 @@ class PipelineConfig:
                              f"{self.demo_seed}..{self.demo_seed + self.demos - 1}; use seeds >= 1000")
 
 
-class PipelineError(RuntimeError):
+class PipelineError(ChipVlaError, RuntimeError):
     """A stage could not produce what the next one needs (the message says which and why)."""
 
 

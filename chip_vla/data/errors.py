@@ -12,8 +12,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from chip_vla.errors import ChipVlaError
 
-class DataError(Exception):
+
+class DataError(ChipVlaError):
     """Root of all chip_vla.data errors.
 
     file: the file (or folder) that holds the bad input.

@@ -6,8 +6,10 @@ it without reading a traceback.
 
 from __future__ import annotations
 
+from chip_vla.errors import ChipVlaError
 
-class ModelError(Exception):
+
+class ModelError(ChipVlaError):
     """Root of the errors chip_vla.model raises for user or runtime input."""
 
 

@@ -36,10 +36,11 @@ from chip_vla import layout
 from chip_vla.constants import BATCH_IMAGES, BATCH_INSTRUCTION, BATCH_STATE, CAMERA_NAMES, FPS
 from chip_vla.runtime.chunking import ChunkConfig, ChunkExecutor
 from chip_vla.runtime.control.types import BaseCommand, ControlInput
+from chip_vla.runtime.errors import ChipRuntimeError
 from chip_vla.runtime.serving.policy_protocol import Schema
 
 
-class RolloutError(ValueError):
+class RolloutError(ChipRuntimeError, ValueError):
     """A policy that cannot run on this task (layout, cameras, instruction); raised before the first step."""
 
 

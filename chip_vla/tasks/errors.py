@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from chip_vla.errors import ChipVlaError
 
-class TaskError(Exception):
+
+class TaskError(ChipVlaError):
     """Root of every error raised by :mod:`chip_vla.tasks`."""
 
 

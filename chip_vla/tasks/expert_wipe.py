@@ -97,14 +97,15 @@ class WipingExpert(ScriptedExpert):
     def reach_excess(self, uv: np.ndarray, height: float) -> np.ndarray:
         """How far (root-frame vector, [m]) the wrist target for the pad at ``uv`` lies beyond the reach
         sphere of the controller (less :data:`REACH_MARGIN_M`); zero when within reach."""
-        shoulder = self.env.loop.controller.reach_centres()[1]  # root frame
+        centres, radius = self.env.loop.controller.reach_spheres()
+        shoulder = centres[1]  # root frame
         _, R = self.board_frame()
         deeper = self.press if height < 0.0 else 0.0  # as track_pad: the force regulation's depth and the sag
         site_r = self.convert(self.site_for_pad(self.pad_target_w(uv, height - max(deeper, 0.0) - 0.02) + R @ self.sag),
                               "world", "root")
         v = site_r - shoulder
         n = float(np.linalg.norm(v))
-        lim = ctrl.cfg.reach.max_reach - REACH_MARGIN_M
+        lim = radius - REACH_MARGIN_M
         return v * ((n - lim) / n) if n > lim else np.zeros(3)
 
     def bring_within_reach(self, uv: np.ndarray, height: float) -> Iterator[None]:

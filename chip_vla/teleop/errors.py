@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from chip_vla.errors import ChipVlaError
 
-class TeleopError(Exception):
+
+class TeleopError(ChipVlaError):
     """Root of all chip_vla.teleop errors."""
 
 

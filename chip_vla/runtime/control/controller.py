@@ -82,8 +82,9 @@ class LocalController(Protocol):
         """The 3-point poses (root frame) the controller holds now: a hold target after ``reset``."""
         ...
 
-    def reach_centres(self) -> np.ndarray:
-        """(2, 3) root-frame centres of the left / right wrist reach spheres (the shoulders of the reference)."""
+    def reach_spheres(self) -> tuple[np.ndarray, float]:
+        """Where wrist targets are saturated to: (2, 3) root-frame centres of the left / right reach spheres
+        (the shoulders of the reference) and their radius [m]."""
         ...
 
     def path_pose(self) -> tuple[np.ndarray, float]:
@@ -231,8 +232,9 @@ class ModelBasedController:
     def control_dt(self) -> float:
         return self.cfg.control_dt
 
-    def reach_centres(self) -> np.ndarray:
-        return np.array([self.ik.d.xpos[b] for b in self._shoulder_bodies])  # root frame: the IK's pelvis is the origin
+    def reach_spheres(self) -> tuple[np.ndarray, float]:
+        # root frame: the IK's pelvis is the origin
+        return np.array([self.ik.d.xpos[b] for b in self._shoulder_bodies]), float(self.cfg.reach.max_reach)
 
     def path_pose(self) -> tuple[np.ndarray, float]:
         return self.planner.path_xy.copy(), float(self.planner.path_yaw)

@@ -44,6 +44,7 @@ from chip_vla.runtime.control.sonic_layout import (
     sonic_gains,
 )
 from chip_vla.runtime.control.types import ControlInput, MotorCommand, Proprio, ThreePoint
+from chip_vla.runtime.errors import ChipRuntimeError
 
 log = logging.getLogger(__name__)
 
@@ -51,7 +52,7 @@ SONIC_POINT_ORDER = (1, 2, 0)  # chip_vla rows (head, left_wrist, right_wrist) -
 COMPLIANCE_OBS_SCALE = 10.0
 
 
-class OnnxLayoutError(ValueError):
+class OnnxLayoutError(ChipRuntimeError, ValueError):
     """The ONNX controller does not take chip_vla's observation layout or give 29 actions."""
 
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from chip_vla.layout import JOINT_NAMES
+from chip_vla.runtime.errors import ChipRuntimeError
 
 ISAACLAB_JOINT_NAMES: tuple[str, ...] = tuple(f"{n}_joint" for n in (
     "left_hip_pitch", "right_hip_pitch", "waist_yaw",
@@ -38,7 +39,7 @@ ISAACLAB_JOINT_NAMES: tuple[str, ...] = tuple(f"{n}_joint" for n in (
 ))
 
 
-class LayoutError(ValueError):
+class LayoutError(ChipRuntimeError, ValueError):
     """An inconsistent joint order or observation layout."""
 
 

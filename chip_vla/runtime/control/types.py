@@ -8,9 +8,10 @@ import numpy as np
 
 from chip_vla import layout
 from chip_vla.rotations import RotationError, matrix_to_rot6d, rot6d_to_matrix
+from chip_vla.runtime.errors import ChipRuntimeError
 
 
-class CommandError(ValueError):
+class CommandError(ChipRuntimeError, ValueError):
     """A malformed controller command (wrong length, NaN, undecodable rotation)."""
 
 

@@ -21,10 +21,11 @@ from typing import Protocol
 
 import numpy as np
 
+from chip_vla.runtime.errors import ChipRuntimeError
 from chip_vla.runtime.serving import msgpack_codec
 
 
-class CameraError(RuntimeError):
+class CameraError(ChipRuntimeError, RuntimeError):
     """A camera source cannot deliver (device missing, malformed stream message, ...)."""
 
 

@@ -17,6 +17,8 @@ from __future__ import annotations
 import threading
 from typing import Any
 
+from chip_vla.runtime.errors import ChipRuntimeError
+
 DEFAULT_INTERFACE = "lo"
 
 _CONFIG = """<?xml version="1.0" encoding="UTF-8" ?>
@@ -28,7 +30,7 @@ _domains_lock = threading.Lock()
 _domains: dict[int, Any] = {}  # domain id -> cyclonedds Domain (kept alive for the process; one config per id)
 
 
-class DdsError(RuntimeError):
+class DdsError(ChipRuntimeError, RuntimeError):
     """DDS could not be set up (bad interface, domain id, ...)."""
 
 

@@ -27,6 +27,8 @@ import zlib
 
 import numpy as np
 
+from chip_vla.runtime.errors import ChipRuntimeError
+
 NUM_MOTOR_SLOTS = 35  # motor slots in the unitree_hg messages
 NUM_BODY_MOTORS = 29  # slots 0..28 drive the G1's 29 body joints (chip_vla.layout.JOINT_NAMES order)
 
@@ -66,7 +68,7 @@ _LOWCMD_SPLIT = (4, 2)
 _LOWSTATE_SPLIT = (72, 70)
 
 
-class MessageError(ValueError):
+class MessageError(ChipRuntimeError, ValueError):
     """A malformed low-level message (size, header, CRC, motor count, non-finite values)."""
 
 

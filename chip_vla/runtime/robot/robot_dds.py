@@ -48,6 +48,7 @@ from chip_vla.runtime.control.motor_limits import (
     evaluate_command,
 )
 from chip_vla.runtime.control.types import ControlInput, MotorCommand, Proprio
+from chip_vla.runtime.errors import ChipRuntimeError
 from chip_vla.runtime.robot import dds_messages as dm
 from chip_vla.runtime.robot.robot_transport import (
     DdsTransport,
@@ -65,7 +66,7 @@ __all__ = ["DDSRobot", "DdsTransport", "DryRunTransport", "Evaluated", "G1_EFFOR
 RobotMode = str  # 'no_state' | 'waiting' | 'active' | 'damping' | 'estop'
 
 
-class RobotError(RuntimeError):
+class RobotError(ChipRuntimeError, RuntimeError):
     """The robot backend cannot do what was asked (no state in time, bad command shape, ...)."""
 
 

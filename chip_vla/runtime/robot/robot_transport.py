@@ -12,10 +12,11 @@ from typing import Protocol, TextIO
 
 import numpy as np
 
+from chip_vla.runtime.errors import ChipRuntimeError
 from chip_vla.runtime.robot import dds_messages as dm
 
 
-class TransportError(RuntimeError):
+class TransportError(ChipRuntimeError, RuntimeError):
     """A transport used for what it cannot do (e.g. writing through a read-only one)."""
 
 

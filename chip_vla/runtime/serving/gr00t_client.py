@@ -29,12 +29,13 @@ import numpy as np
 from chip_vla import layout
 from chip_vla.constants import BATCH_IMAGES, BATCH_INSTRUCTION, BATCH_STATE, CAMERA_NAMES, CHUNK
 from chip_vla.rotations import matrix_to_rot6d, rot6d_to_matrix
+from chip_vla.runtime.errors import ChipRuntimeError
 from chip_vla.runtime.serving.zmq_req import ReqSocket
 
 TASK_KEY = "annotation.human.action.task_description"
 
 
-class Gr00tError(RuntimeError):
+class Gr00tError(ChipRuntimeError, RuntimeError):
     pass
 
 

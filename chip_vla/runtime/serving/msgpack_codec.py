@@ -12,10 +12,12 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from chip_vla.runtime.errors import ChipRuntimeError
+
 _ALLOWED_KINDS = "biufc?"  # bool, signed/unsigned int, float, complex, bool
 
 
-class CodecError(ValueError):
+class CodecError(ChipRuntimeError, ValueError):
     """A value that cannot be (de)serialised."""
 
 

@@ -21,12 +21,13 @@ from typing import Any
 import numpy as np
 
 from chip_vla.constants import CHUNK
+from chip_vla.runtime.errors import ChipRuntimeError
 from chip_vla.runtime.serving import msgpack_codec
 from chip_vla.runtime.serving.policy_protocol import PROTOCOL_VERSION, Schema, SchemaError, check_actions
 from chip_vla.runtime.serving.zmq_req import ReqSocket
 
 
-class PolicyClientError(RuntimeError):
+class PolicyClientError(ChipRuntimeError, RuntimeError):
     """Base of the client's errors."""
 
 

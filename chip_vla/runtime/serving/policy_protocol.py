@@ -34,12 +34,13 @@ from chip_vla.constants import (
     CAMERA_NAMES,
     CHUNK,
 )
+from chip_vla.runtime.errors import ChipRuntimeError
 
 PROTOCOL_VERSION = 1
 ENDPOINTS = ("predict", "info", "ping", "reset")
 
 
-class SchemaError(ValueError):
+class SchemaError(ChipRuntimeError, ValueError):
     """A message that does not follow the protocol; the message names the field, expected and got."""
 
 

@@ -29,6 +29,7 @@ import mujoco
 import numpy as np
 
 from chip_vla.layout import JOINT_NAMES
+from chip_vla.runtime.errors import ChipRuntimeError
 
 # ----------------------------------------------------------------------------- 3-point sites
 # Offsets of SONIC/CHIP (GR00T-WholeBodyControl, gear_sonic motion command), body frame [m].
@@ -45,7 +46,7 @@ ROBOT_CONTYPE, ROBOT_CONAFFINITY = 2, 1
 WORLD_CONTYPE, WORLD_CONAFFINITY = 1, 3
 
 
-class G1ModelError(ValueError):
+class G1ModelError(ChipRuntimeError, ValueError):
     """Bad model configuration or an unknown site/joint/body name."""
 
 

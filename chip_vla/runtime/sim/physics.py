@@ -18,6 +18,7 @@ import numpy as np
 from chip_vla.layout import POINTS
 from chip_vla.rotations import matrix_to_rot6d
 from chip_vla.runtime.control.types import MotorCommand, Proprio
+from chip_vla.runtime.errors import ChipRuntimeError
 from chip_vla.runtime.sim.g1 import ASSIST_ANCHOR, ASSIST_WELD, G1Model
 
 AssistMode = Literal["off", "walk", "hold"]
@@ -27,7 +28,7 @@ _BAD_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQ
                  mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADCTRL)
 
 
-class SimulationError(RuntimeError):
+class SimulationError(ChipRuntimeError, RuntimeError):
     """The physics diverged (NaN/inf in the state) or the sim was misused."""
 
 

@@ -26,6 +26,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from chip_vla.runtime.errors import ChipRuntimeError
 from chip_vla.runtime.sim.g1 import G1Model
 
 STEREO_CAMERAS = ("left", "right")
@@ -34,7 +35,7 @@ _INSTALL_HINT = ("install libegl1 (apt-get install libegl1) for MUJOCO_GL=egl, o
                  "with libosmesa6 installed (apt-get install libosmesa6)")
 
 
-class RenderError(RuntimeError):
+class RenderError(ChipRuntimeError, RuntimeError):
     """Offscreen rendering is unavailable or was misused (unknown camera, image too large)."""
 
 
