@@ -1,13 +1,21 @@
 """Success predicates and failure modes on hand-made task states (true and false cases)."""
 
 import dataclasses
+from types import SimpleNamespace
 
 import pytest
 
 from chip_vla.tasks import success as S
+from chip_vla.tasks.kind import get_kind
 from chip_vla.tasks.results import wilson_interval
 from chip_vla.tasks.spec import BoxLiftSuccess
 from chip_vla.tasks.visibility import InkVisibility
+
+
+def ev_of(kind: str, time_limit_s: float, box: BoxLiftSuccess | None = None):
+    """The registered kind's evaluator (what TaskEnv builds), on a minimal spec."""
+    return get_kind(kind).make_evaluator(SimpleNamespace(time_limit_s=time_limit_s, success=box or BoxLiftSuccess()))
+
 
 UP = S.TaskState(time_s=1.0, pelvis_height_m=0.76, pelvis_up_z=1.0)
 
@@ -43,7 +51,7 @@ def test_fallen_onto_the_board():
 
 
 def test_fallen_onto_the_board_ends_the_wipe():
-    ev = S.Evaluator("wipe_whiteboard", 120.0)
+    ev = ev_of("wipe_whiteboard", 120.0)
     v = ev.update(dataclasses.replace(UP, held=(None, "wiper"), ink_total=10, ink_left=3, trunk_on_fixture=True))
     assert v.done and not v.success and v.failure_mode == "fell" and v.progress == pytest.approx(0.7)
 
@@ -77,7 +85,7 @@ def test_box_lifted():
 
 
 def test_box_evaluator_needs_lift_rest_and_release():
-    ev = S.Evaluator("box_lift", 120.0, BoxLiftSuccess(release_s=0.5))
+    ev = ev_of("box_lift", 120.0, BoxLiftSuccess(release_s=0.5))
     on_table_held = box_state(box_hand_contact=True)
     assert not ev.update(on_table_held).done  # resting but never lifted
     ev.update(box_state(box_bottom_z=0.45, box_on_table=False, box_hand_contact=True))  # lifted
@@ -88,10 +96,10 @@ def test_box_evaluator_needs_lift_rest_and_release():
 
 
 def test_box_dropped_and_timeouts():
-    ev = S.Evaluator("box_lift", 10.0, BoxLiftSuccess())
+    ev = ev_of("box_lift", 10.0, BoxLiftSuccess())
     v = ev.update(box_state(box_on_floor=True, box_on_table=False))
     assert v.done and not v.success and v.failure_mode == "box_dropped"
-    ev = S.Evaluator("box_lift", 10.0, BoxLiftSuccess())
+    ev = ev_of("box_lift", 10.0, BoxLiftSuccess())
     v = ev.update(box_state(time_s=10.0, box_bottom_z=0.30, box_on_table=False))
     assert v.done and not v.success and ev.timeout_mode(box_state()) == "grasp_failed"  # never lifted
     ev.update(box_state(box_bottom_z=0.45, box_on_table=False))
@@ -99,15 +107,15 @@ def test_box_dropped_and_timeouts():
 
 
 def test_wipe_evaluators():
-    ev = S.Evaluator("hold_and_wipe", 120.0)
+    ev = ev_of("hold_and_wipe", 120.0)
     held = dataclasses.replace(UP, held=("board", "wiper"), ink_total=10, ink_left=3)
     assert not ev.update(held).done
     v = ev.update(dataclasses.replace(held, held=(None, "wiper")))
     assert v.done and v.failure_mode == "board_dropped"
-    ev = S.Evaluator("hold_and_wipe", 120.0)
+    ev = ev_of("hold_and_wipe", 120.0)
     v = ev.update(dataclasses.replace(held, ink_left=0))
     assert v.done and v.success
-    ev = S.Evaluator("wipe_whiteboard", 120.0)
+    ev = ev_of("wipe_whiteboard", 120.0)
     st = dataclasses.replace(UP, ink_total=10, ink_left=10)
     assert ev.timeout_mode(st) == "grasp_failed"  # the wiper was never held
     ev.update(dataclasses.replace(st, held=(None, "wiper")))
@@ -118,7 +126,7 @@ def test_wipe_evaluators():
 
 def test_fell_ends_any_task():
     for kind in ("hold_and_wipe", "wipe_whiteboard", "box_lift"):
-        ev = S.Evaluator(kind, 120.0, BoxLiftSuccess())
+        ev = ev_of(kind, 120.0, BoxLiftSuccess())
         v = ev.update(dataclasses.replace(box_state(), pelvis_height_m=0.2, held=("board", None)))
         assert v.done and v.failure_mode == "fell"
 

@@ -26,14 +26,14 @@ from chip_vla.runtime.sim.g1 import G1ModelConfig, build_model
 from chip_vla.runtime.sim.loop import SimControlLoop
 from chip_vla.runtime.sim.physics import BaseAssistConfig, SimulationError
 from chip_vla.tasks import props
+from chip_vla.tasks.contacts import Contacts
 from chip_vla.tasks.errors import PolicyError
 from chip_vla.tasks.grasp import GraspModel
-from chip_vla.tasks.scenes import TaskScene, make_scene
+from chip_vla.tasks.kind import get_kind
+from chip_vla.tasks.scenes import TaskScene
 from chip_vla.tasks.spec import TaskSpec
-from chip_vla.tasks.success import Evaluator, TaskState, Verdict
+from chip_vla.tasks.success import TaskState, Verdict
 from chip_vla.tasks.visibility import classify_cells
-
-BOX_GRASP_FORCE_N = 1.0  # hand-on-box normal force that counts as "holding" in the state
 
 
 @dataclass
@@ -68,7 +68,8 @@ class TaskEnv:
     # ------------------------------------------------------------------ build / reset
     def reset(self, seed: int) -> Observation:
         spec = self.spec
-        self.scene = make_scene(spec, seed)
+        self.kind = get_kind(spec.kind)
+        self.scene = self.kind.make_scene(spec, seed)
         self.g1 = build_model(self.model_config, self.scene)
         imp = ImpedanceConfig(unidirectional=spec.controller.unidirectional, axis=spec.controller.axis)
         self.loop = SimControlLoop(self.g1, assist=BaseAssistConfig(mode=spec.base_assist,
@@ -88,16 +89,14 @@ class TaskEnv:
         mujoco.mj_forward(m, self.d)
         ink_thr = getattr(getattr(spec, "scene", None), "ink", None)
         self.ink = self.scene.ink_board(self.g1, self.d, ink_thr.force_threshold_n) if ink_thr else None
-        self.evaluator = Evaluator(spec.kind, spec.time_limit_s, getattr(spec, "success", None))
-        self._box = self.g1.body("box") if spec.kind == "box_lift" else -1
-        self._geoms = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)
-                       for n in ("box_geom", "table_geom", "floor", "wiper_pad", "wiper_handle")}
+        self.evaluator = self.kind.make_evaluator(spec)
+        self._floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
         self._robot_bodies = set(range(1, self.g1.body("base_assist_anchor")))
         # the `fell` predicate's torso signals: torso/head (and pelvis, waist) resting on a fixed prop
         self._torso = self.g1.body("torso_link")
         self._trunk_bodies = {self.g1.root_body, self._torso} | {self.g1.body(f"waist_{j}_link") for j in ("yaw", "roll")}
         self._fixture_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] not in self._robot_bodies
-                               and m.body_weldid[m.geom_bodyid[g]] == 0 and g != self._geoms["floor"]}
+                               and m.body_weldid[m.geom_bodyid[g]] == 0 and g != self._floor}
         self.contact_peak = np.zeros(2)
         self.contact_sum = np.zeros(2)
         self.contact_steps = np.zeros(2, int)
@@ -106,6 +105,7 @@ class TaskEnv:
         self.control_steps = 0
         self._prev: ControlInput | None = None
         self.last_verdict = Verdict(False, False, None, 0.0)
+        self.monitor = self.kind.monitor(self)
         if self.render and self.renderer is None:
             from chip_vla.runtime.sim.render import StereoRenderer
 
@@ -132,9 +132,8 @@ class TaskEnv:
 
     def grasp_state(self) -> np.ndarray:
         g = self.grasp.grasp_vector()
-        if self._box >= 0:
-            g = np.maximum(g, (self.last_contact > BOX_GRASP_FORCE_N).astype(float))
-        return g
+        extra = self.monitor.grasp_contact(self.last_contact)
+        return g if extra is None else np.maximum(g, extra)
 
     def render_stereo(self) -> dict[str, np.ndarray]:
         """The head-camera pair now, {'left', 'right'}: (H, W, 3) uint8 (renderer made on first use).
@@ -157,57 +156,23 @@ class TaskEnv:
 
     # ------------------------------------------------------------------ contacts
     def _contacts(self) -> dict:
-        """Per-hand normal contact force [N] (hand links + the object the hand welds) and box/wiper flags."""
-        m, d = self.m, self.d
-        f6 = np.zeros(6)
-        hand_f = np.zeros(2)
+        """Per-hand normal contact force [N] (hand links + the object the hand welds), the trunk-on-fixture
+        flag, and the task kind's own signals (read by its monitor from the same contacts)."""
+        c = Contacts.read(self.m, self.d)
         held_bodies = [self.grasp.objects[h].body if h else -1 for h in self.grasp.state.held]
-        g = self._geoms
-        flags = {"box_table": False, "box_floor": False, "box_hand": False, "wiper_floor": False,
-                 "trunk_fixture": False}
-        for i in range(d.ncon):
-            c = d.contact[i]
-            g1, g2 = int(c.geom1), int(c.geom2)
-            b1, b2 = int(m.geom_bodyid[g1]), int(m.geom_bodyid[g2])
-            mujoco.mj_contactForce(m, d, i, f6)
-            fn = abs(f6[0])
-            for k in (0, 1):
-                links = self.hand_link_bodies[k]
-                if b1 in links or b2 in links or b1 == held_bodies[k] or b2 == held_bodies[k]:
-                    hand_f[k] += fn
-            pair = {g1, g2}
-            if (b1 in self._trunk_bodies and g2 in self._fixture_geoms) or (b2 in self._trunk_bodies
-                                                                            and g1 in self._fixture_geoms):
-                flags["trunk_fixture"] = True
-            if g["box_geom"] in pair:
-                flags["box_table"] |= g["table_geom"] in pair
-                flags["box_floor"] |= g["floor"] in pair
-                flags["box_hand"] |= bool({b1, b2} & (self.hand_link_bodies[0] | self.hand_link_bodies[1]))
-            if g["floor"] in pair and (g["wiper_pad"] in pair or g["wiper_handle"] in pair):
-                flags["wiper_floor"] = True
-        flags["hand_f"] = hand_f
-        return flags
+        hand_f = np.array([c.force_on_bodies(self.hand_link_bodies[k] | {held_bodies[k]}) for k in (0, 1)])
+        return {"hand_f": hand_f, "trunk_fixture": c.body_geom_pair(self._trunk_bodies, self._fixture_geoms),
+                "kind": self.monitor.observe(c)}
 
     def task_state(self, flags: dict | None = None) -> TaskState:
         d = self.d
         flags = flags if flags is not None else self._contacts()
         R = d.xmat[self.g1.root_body].reshape(3, 3)
-        kw = {}
-        if self._box >= 0:
-            L = self.scene.layout
-            half = np.array(L.box_size) / 2
-            Rb = d.xmat[self._box].reshape(3, 3)
-            corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
-            bottom = float(np.min(d.xpos[self._box][2] + corners @ Rb.T[:, 2]))
-            kw = dict(box_pos=tuple(d.xpos[self._box]), box_speed_mps=float(np.linalg.norm(d.cvel[self._box][3:])),
-                      box_bottom_z=bottom, box_on_table=flags["box_table"], box_on_floor=flags["box_floor"],
-                      box_hand_contact=flags["box_hand"], table_top_z=L.table_height, table_center=L.table_center,
-                      table_half=L.table_half, stand_top_z=L.stand_height)
         ink = self.ink
         return TaskState(time_s=self.time_s, pelvis_height_m=self.sim.pelvis_height(), pelvis_up_z=float(R[2, 2]),
                          held=tuple(self.grasp.state.held), ink_total=ink.n_cells if ink else 0,
-                         ink_left=ink.n_left if ink else 0, wiper_on_floor=flags["wiper_floor"],
-                         torso_up_z=float(d.xmat[self._torso][8]), trunk_on_fixture=flags["trunk_fixture"], **kw)
+                         ink_left=ink.n_left if ink else 0, torso_up_z=float(d.xmat[self._torso][8]),
+                         trunk_on_fixture=flags["trunk_fixture"], **flags["kind"])
 
     # ------------------------------------------------------------------ step
     def _decode(self, action: np.ndarray) -> ControlInput:

@@ -17,7 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
+from chip_vla import layout
 from chip_vla.constants import FPS
+from chip_vla.runtime.executor import ExecutorSpec, run_all
+from chip_vla.tasks.kind import get_kind
 from chip_vla.tasks.policy import PolicySpec, make_policy
 from chip_vla.tasks.results import Aggregated, EpisodeResult, EvalInfo
 from chip_vla.tasks.spec import TaskSpec
@@ -166,7 +169,8 @@ def _write_frame(writer, renderer, env, policy, action) -> None:
 
     left, right = renderer.stereo(env.d)
     a = np.asarray(action, float).reshape(-1)
-    comp = f"1/k L {a[27]:.3f} R {a[28]:.3f}" if a.size == 35 else ""
+    c = a[layout.ACTION_COMPLIANCE] if a.size == layout.ACTION_DIM else None
+    comp = f"1/k L {c[0]:.3f} R {c[1]:.3f}" if c is not None else ""
     phase = getattr(policy, "phase", "")
     caption = f"{env.spec.id}  t={env.time_s:5.1f}s  {phase}\n{comp}  F L {env.last_contact[0]:.1f} R {env.last_contact[1]:.1f} N"
     writer.write(compose_frame(renderer.scene(env.d), left, right, caption))
@@ -203,8 +207,13 @@ def preflight(policy: PolicySpec, task: TaskSpec) -> None:
 
 def run_eval(task: TaskSpec, policy: PolicySpec, trials: int = 20, seed: int = 0, workers: int = 1,
              out_dir: str | Path | None = None, video: bool = False, progress: bool = False,
-             time_limit_s: float | None = None, plot: bool = True, rrd: bool = False) -> EvalInfo:
-    """Run ``trials`` seeded episodes; writes ``eval_info.json`` (+ summary PNG, videos) to ``out_dir``."""
+             time_limit_s: float | None = None, plot: bool = True, rrd: bool = False,
+             executor: ExecutorSpec | None = None) -> EvalInfo:
+    """Run ``trials`` seeded episodes; writes ``eval_info.json`` (+ summary PNG, videos) to ``out_dir``.
+
+    ``executor``: where the trials run (default: a local pool of ``workers``); a trial whose worker
+    died is retried, then recorded as ``worker_lost`` (``eval_info.json["execution"]``).
+    """
     t0 = time.perf_counter()
     out = Path(out_dir) if out_dir is not None else None
     policy = policy.resolved()
@@ -213,15 +222,15 @@ def run_eval(task: TaskSpec, policy: PolicySpec, trials: int = 20, seed: int = 0
                         video_path=str(out / "videos" / f"episode_{i:03d}_seed_{seed + i}.mp4") if video and out else None,
                         rrd_path=str(out / "rrd" / f"episode_{i:03d}_seed_{seed + i}.rrd") if rrd and out else None,
                         time_limit_s=time_limit_s) for i in range(trials)]
-    results = _map(cfgs, workers, progress)
+    results, execution = _map(cfgs, workers, progress, executor)
     eps = sorted(results, key=lambda e: e.episode_ix)
     limit = time_limit_s if time_limit_s is not None else task.time_limit_s
     info = EvalInfo(task=task.id, instruction=task.instruction, policy=policy.name, seed=seed, time_limit_s=limit,
                     assists={"base_assist": task.base_assist, "base_assist_timeconst_s": task.base_assist_timeconst_s,
                              "grasp_assist": task.grasp.assist, "grasp_break_force_n": task.grasp.break_force_n,
-                             "objects_in_hand_at_reset": task.kind == "hold_and_wipe"},
+                             "objects_in_hand_at_reset": get_kind(task.kind).objects_in_hand_at_reset},
                     controller=asdict(task.controller), per_episode=tuple(eps),
-                    aggregated=Aggregated.of(eps, round(time.perf_counter() - t0, 3)))
+                    aggregated=Aggregated.of(eps, round(time.perf_counter() - t0, 3)), execution=execution)
     if out is not None:
         info.write(out / "eval_info.json")
         if plot:
@@ -231,30 +240,49 @@ def run_eval(task: TaskSpec, policy: PolicySpec, trials: int = 20, seed: int = 0
     return info
 
 
-def _map(cfgs: list[TrialConfig], workers: int, progress: bool) -> list[EpisodeResult]:
+def _map(cfgs: list[TrialConfig], workers: int, progress: bool,
+         executor: ExecutorSpec | None = None) -> tuple[list[EpisodeResult], dict]:
+    """Run the trials (in this process when one local worker suffices); returns them and the execution record."""
+    spec = executor or ExecutorSpec(kind="local", workers=workers)
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(cfgs), desc="trials", unit="trial", position=0)
+        bar = tqdm(total=len(cfgs), desc=f"trials ({spec.kind})", unit="trial", position=0)
     out: list[EpisodeResult] = []
-    if workers <= 1 or len(cfgs) <= 1:
+    execution = {"executor": spec.kind, "workers": spec.workers, "ray_address": spec.ray_address,
+                 "retries": 0, "attempts": {}, "worker_lost": []}
+    if spec.kind == "local" and (spec.workers <= 1 or len(cfgs) <= 1):
         for c in cfgs:
             out.append(_trial_safe(c))
             if bar is not None:
                 bar.update(1)
     else:
-        import multiprocessing as mp
-
         os.environ["CHIP_VLA_EVAL_WORKERS"] = str(workers)
-        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-            os.environ.setdefault(var, "1")  # one core per worker (inherited by the spawned processes)
-        ctx = mp.get_context("spawn")  # a GL context or torch threads must not cross a fork
-        with ctx.Pool(processes=min(workers, len(cfgs))) as pool:
-            for r in pool.imap_unordered(_trial_safe, cfgs):
-                out.append(r)
+        ex = spec.make()
+        try:
+            for o in run_all(ex, _trial_safe, ((c.episode_ix, c) for c in cfgs)):
+                c = cfgs[o.key]
+                if o.attempts > 1:
+                    execution["attempts"][str(c.episode_ix)] = o.attempts
+                out.append(_lost(c, o) if o.lost else o.value)
+                if o.lost:
+                    execution["worker_lost"].append(c.episode_ix)
                 if bar is not None:
                     bar.update(1)
+                    bar.set_postfix_str(f"retries {ex.retries}")
+            execution["retries"] = ex.retries
+            execution["slots"] = ex.slots
+            execution["init_s"] = round(getattr(ex, "init_s", 0.0), 3)
+        finally:
+            ex.close()
     if bar is not None:
         bar.close()
-    return out
+    return out, execution
+
+
+def _lost(cfg: TrialConfig, o) -> EpisodeResult:
+    """The record of a trial whose worker died on every attempt."""
+    return EpisodeResult(episode_ix=cfg.episode_ix, seed=cfg.seed, success=False, sum_reward=0.0, max_reward=0.0,
+                         time_s=0.0, failure_mode="worker_lost", reason=f"{o.attempts} attempts: {o.reason}",
+                         peak_contact_force_n=(0.0, 0.0), mean_contact_force_n=(0.0, 0.0))

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from chip_vla import layout
 from chip_vla.constants import FPS
-from chip_vla.layout import ACTION_DIM, COMPLIANCE_MAX, COMPLIANCE_MIN
 from chip_vla.rotations import matrix_to_rot6d
 from chip_vla.runtime.control.types import BaseCommand
 
@@ -142,17 +142,16 @@ class ScriptedExpert:
             self.set_wrist_rot(k, self.convert_rot(w.rot, w.rot_frame, frame), frame)
 
     def action(self) -> np.ndarray:
-        a = np.zeros(ACTION_DIM)
-        a[0:3] = self.head_pos_r
-        a[3:9] = matrix_to_rot6d(self.head_rot_r)
-        for k in range(2):
-            w = self.wrists[k]
-            a[9 + 9 * k:12 + 9 * k] = self.convert(w.pos, w.frame, "root")
-            a[12 + 9 * k:18 + 9 * k] = matrix_to_rot6d(self.convert_rot(w.rot, w.rot_frame, "root"))
+        a = np.zeros(layout.ACTION_DIM)
+        a[layout.ACTION["head.pos"]] = self.head_pos_r
+        a[layout.ACTION["head.rot6d"]] = matrix_to_rot6d(self.head_rot_r)
+        for point, w in zip(layout.POINTS[1:], self.wrists, strict=True):
+            a[layout.ACTION[f"{point}.pos"]] = self.convert(w.pos, w.frame, "root")
+            a[layout.ACTION[f"{point}.rot6d"]] = matrix_to_rot6d(self.convert_rot(w.rot, w.rot_frame, "root"))
         comp = self.comp if self.compliance_override is None else np.asarray(self.compliance_override, float)
-        a[27:29] = np.clip(comp, COMPLIANCE_MIN, COMPLIANCE_MAX)
-        a[29:31] = self.close
-        a[31:35] = [self.base.vx, self.base.vy, self.base.yaw_rate, self.base.height]
+        a[layout.ACTION_COMPLIANCE] = np.clip(comp, layout.COMPLIANCE_MIN, layout.COMPLIANCE_MAX)
+        a[layout.ACTION_HANDS] = self.close
+        a[layout.ACTION_BASE] = [self.base.vx, self.base.vy, self.base.yaw_rate, self.base.height]
         return a
 
     def lean(self, pitch: float) -> tuple[np.ndarray, np.ndarray]:

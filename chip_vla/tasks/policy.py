@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+from chip_vla.tasks.kind import get_kind
 from chip_vla.tasks.spec import TaskSpec
 
 POLICY_KINDS = ("expert", "checkpoint", "server", "import")
@@ -73,15 +74,8 @@ class PolicySpec:
 
 
 def make_expert(spec: TaskSpec, compliance: tuple[float, float] | None = None):
-    """The scripted teleoperator of ``spec.kind``."""
-    if spec.kind == "box_lift":
-        from chip_vla.tasks.expert_box import BoxLiftExpert
-
-        return BoxLiftExpert(spec, compliance)
-    from chip_vla.tasks.expert_wipe import HoldAndWipeExpert, WipeWhiteboardExpert
-
-    cls = {"hold_and_wipe": HoldAndWipeExpert, "wipe_whiteboard": WipeWhiteboardExpert}[spec.kind]
-    return cls(spec, compliance)
+    """The scripted teleoperator of ``spec.kind`` (its registered :class:`~chip_vla.tasks.kind.TaskKind`)."""
+    return get_kind(spec.kind).make_expert(spec, compliance)
 
 
 def make_policy(p: PolicySpec, task: TaskSpec):

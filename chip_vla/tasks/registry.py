@@ -8,8 +8,9 @@ import tomllib
 from pathlib import Path
 
 from chip_vla.tasks.errors import TaskFileError, UnknownTaskError
+from chip_vla.tasks.kind import UnknownKindError, get_kind, kind_ids, load_plugin
 from chip_vla.tasks.schema import parse
-from chip_vla.tasks.spec import KINDS, SPEC_OF_KIND, TaskSpec
+from chip_vla.tasks.spec import TaskSpec
 
 TASKS_DIR = Path(os.environ.get("CHIP_VLA_TASKS_DIR", Path(__file__).resolve().parents[2] / "tasks"))
 SUFFIX = ".toml"
@@ -42,14 +43,24 @@ def load_task_file(path: str | Path) -> TaskSpec:
         raise TaskFileError(file, "(syntax)", f"not valid TOML: {e}") from e
     except OSError as e:
         raise TaskFileError(file, "(file)", f"cannot be read: {e}") from e
+    plugin = data.pop("plugin", None)
+    if plugin is not None:
+        if not isinstance(plugin, str):
+            raise TaskFileError(file, "plugin", f"must be a module name string, got {plugin!r}")
+        load_plugin(plugin, file)
     kind = data.get("kind")
     if kind is None:
-        raise TaskFileError(file, "kind", f"missing (required); kinds are: {', '.join(KINDS)}")
-    if kind not in SPEC_OF_KIND:
-        raise TaskFileError(file, "kind", f"{kind!r} is not one of: {', '.join(KINDS)}")
+        raise TaskFileError(file, "kind", f"missing (required); registered kinds are: {', '.join(kind_ids())}")
+    try:
+        task_kind = get_kind(kind) if isinstance(kind, str) else None
+    except UnknownKindError:
+        task_kind = None
+    if task_kind is None:
+        raise TaskFileError(file, "kind", f"{kind!r} is not a registered kind; registered kinds are: "
+                            f"{', '.join(kind_ids())} (a kind outside chip_vla needs plugin = \"package.module\")")
     if "file" in data:
         raise TaskFileError(file, "file", "reserved (filled by the loader)")
-    spec = parse(SPEC_OF_KIND[kind], data, file)
+    spec = parse(task_kind.spec_type, data, file)
     if spec.id != path.stem:
         raise TaskFileError(file, "id", f"{spec.id!r} differs from the file name {path.stem!r}")
     return dataclasses.replace(spec, file=file)

@@ -109,6 +109,9 @@ class EvalInfo:
     controller: dict  # controller options of the task (unidirectional compliance, ...)
     per_episode: tuple[EpisodeResult, ...]
     aggregated: Aggregated
+    # where the trials ran: executor ('local' | 'ray'), workers, retries (resubmissions after a worker
+    # died), attempts {episode_ix: n} of the retried trials, worker_lost [episode_ix, ...]
+    execution: dict | None = None
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -266,14 +266,3 @@ class WipeWhiteboardScene(TaskScene):
         m = g1.model
         return InkBoard(m, data, props.ink_geom_ids(m, "board"), props.geom_id(m, "board_surface"),
                         props.geom_id(m, "wiper_pad"), threshold_n)
-
-
-SCENE_OF_KIND: dict[str, type[TaskScene]] = {
-    "wipe_whiteboard": WipeWhiteboardScene,
-    "hold_and_wipe": HoldAndWipeScene,
-    "box_lift": BoxLiftScene,
-}
-
-
-def make_scene(spec: TaskSpec, seed: int) -> TaskScene:
-    return SCENE_OF_KIND[spec.kind](spec, seed)  # type: ignore[arg-type]

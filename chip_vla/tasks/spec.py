@@ -3,8 +3,8 @@
 A task file has a header (``id``, ``kind``, ``instruction``, ``time_limit_s``, ``base_assist``), the
 operator's default compliance per hand, controller options, the grasp model, and one table each for
 the scene (fixed values and seeded randomisation ranges ``[min, max]``), the success thresholds and
-the scripted teleoperator. ``kind`` picks the scene builder / expert / success predicate; several
-files may share a kind (variants such as a heavy box). Units are SI, lengths in metres.
+the scripted teleoperator. ``kind`` picks the registered :class:`~chip_vla.tasks.kind.TaskKind` (scene builder,
+expert, success predicate); several files may share a kind (variants such as a heavy box). Units are SI, lengths in metres.
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 from chip_vla.layout import COMPLIANCE_MAX, COMPLIANCE_MIN
 from chip_vla.tasks.schema import Range
 
-KINDS = ("wipe_whiteboard", "hold_and_wipe", "box_lift")
 _C = {"min": COMPLIANCE_MIN, "max": COMPLIANCE_MAX}
 _POS = {"min": 0.0}
 
@@ -76,7 +75,7 @@ class TaskSpec:
     """Header shared by every task kind."""
 
     id: str
-    kind: str = field(metadata={"choices": KINDS})
+    kind: str  # a registered task kind (chip_vla.tasks.kind); validated by the loader
     instruction: str
     time_limit_s: float = field(default=120.0, metadata={"min": 1.0})
     base_assist: str = field(default="off", metadata={"choices": ("off", "walk", "hold")})
@@ -198,10 +197,3 @@ class BoxLiftSpec(TaskSpec):
     scene: BoxLiftScene
     success: BoxLiftSuccess = field(default_factory=BoxLiftSuccess)
     expert: BoxExpertSpec = field(default_factory=BoxExpertSpec)
-
-
-SPEC_OF_KIND: dict[str, type[TaskSpec]] = {
-    "wipe_whiteboard": WipeWhiteboardSpec,
-    "hold_and_wipe": HoldAndWipeSpec,
-    "box_lift": BoxLiftSpec,
-}

@@ -18,7 +18,9 @@ off the box, the board ever dropped) and decides when an episode ends:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -54,6 +56,7 @@ class TaskState:
     # the torso: a robot fallen forward onto the board can rest there with its pelvis fairly upright
     torso_up_z: float = 1.0  # z component of the torso link's z axis (1 upright)
     trunk_on_fixture: bool = False  # torso/head, waist or pelvis in contact with a fixed prop (not the floor)
+    extra: Mapping[str, Any] = field(default_factory=dict)  # a plug-in kind's own signals (its TaskKind.observe)
 
 
 # ----------------------------------------------------------------------------- predicates
@@ -103,43 +106,92 @@ class Verdict:
 
 
 class Evaluator:
-    """Per-episode success/failure bookkeeping for one task kind (call :meth:`update` every control step)."""
+    """Per-episode success/failure bookkeeping (call :meth:`update` every control step).
 
-    def __init__(self, kind: str, time_limit_s: float, box_success=None):
-        self.kind = kind
+    The shared part: a fallen robot ends the episode (``fell``) and the time limit ends it unsuccessfully.
+    A task kind subclasses it with :meth:`check` (its success predicate and immediate failures),
+    :meth:`progress` (the reward) and :meth:`timeout_mode` (why an episode that ran out of time failed).
+    """
+
+    def __init__(self, time_limit_s: float):
         self.time_limit_s = float(time_limit_s)
-        self.box = box_success  # BoxLiftSuccess for box_lift
-        self.ever_held_wiper = False
-        self.ever_lifted = False
-        self.released_since: float | None = None
         self.success_time_s: float | None = None
 
     def progress(self, s: TaskState) -> float:
-        if self.kind == "box_lift":
-            if box_resting_on_table(s, self.box.height_tol_m, self.box.max_speed_mps, self.box.edge_margin_m):
-                return 1.0 if not s.box_hand_contact else 0.9
-            if self.ever_lifted:
-                return 0.75 if box_over_table(s) else 0.5
-            return 0.0
-        return ink_progress(s)
+        return 0.0
+
+    def check(self, s: TaskState) -> Verdict | None:
+        """A verdict that ends the episode now, or None to go on (the time limit is applied after)."""
+        return None
 
     def update(self, s: TaskState) -> Verdict:
         if robot_fallen(s):
             return Verdict(True, False, "fell", self.progress(s))
-        if self.kind == "box_lift":
-            return self._box(s)
+        v = self.check(s)
+        if v is not None:
+            if v.success:
+                self.success_time_s = s.time_s
+            return v
+        return Verdict(s.time_s >= self.time_limit_s, False, None, self.progress(s))
+
+    def timeout_mode(self, s: TaskState, ink_visibility=None) -> str:
+        """The failure mode of an episode that reached the time limit."""
+        return "timeout"
+
+
+class InkEvaluator(Evaluator):
+    """Wiping: success when every ink cell is erased; the board or the wiper can be lost on the way.
+
+    ``board_in_left_hand``: the held board must stay welded (``board_dropped`` otherwise);
+    ``wiper_can_fall``: the wiper on the floor ends the episode (``grasp_failed``).
+    """
+
+    def __init__(self, time_limit_s: float, board_in_left_hand: bool = False, wiper_can_fall: bool = False):
+        super().__init__(time_limit_s)
+        self.board_in_left_hand = board_in_left_hand
+        self.wiper_can_fall = wiper_can_fall
+        self.ever_held_wiper = False
+
+    def progress(self, s: TaskState) -> float:
+        return ink_progress(s)
+
+    def check(self, s: TaskState) -> Verdict | None:
         if "wiper" in s.held:
             self.ever_held_wiper = True
-        if self.kind == "hold_and_wipe" and not board_held(s):
+        if self.board_in_left_hand and not board_held(s):
             return Verdict(True, False, "board_dropped", ink_progress(s))
-        if self.kind == "wipe_whiteboard" and s.wiper_on_floor:
+        if self.wiper_can_fall and s.wiper_on_floor:
             return Verdict(True, False, "grasp_failed", ink_progress(s))
         if ink_all_erased(s):
-            self.success_time_s = s.time_s
             return Verdict(True, True, None, 1.0)
-        return Verdict(s.time_s >= self.time_limit_s, False, None, ink_progress(s))
+        return None
 
-    def _box(self, s: TaskState) -> Verdict:
+    def timeout_mode(self, s: TaskState, ink_visibility=None) -> str:
+        if self.wiper_can_fall and not self.ever_held_wiper:
+            return "grasp_failed"
+        if ink_visibility is not None:
+            return ink_visibility.failure_mode()
+        return "timeout_ink_left_visible"
+
+
+class BoxEvaluator(Evaluator):
+    """``box_lift``: the box resting on the table top and released (``box`` is a ``BoxLiftSuccess``)."""
+
+    def __init__(self, time_limit_s: float, box_success):
+        super().__init__(time_limit_s)
+        self.box = box_success
+        self.ever_lifted = False
+        self.released_since: float | None = None
+
+    def progress(self, s: TaskState) -> float:
+        b = self.box
+        if box_resting_on_table(s, b.height_tol_m, b.max_speed_mps, b.edge_margin_m):
+            return 1.0 if not s.box_hand_contact else 0.9
+        if self.ever_lifted:
+            return 0.75 if box_over_table(s) else 0.5
+        return 0.0
+
+    def check(self, s: TaskState) -> Verdict | None:
         b = self.box
         if s.box_on_floor:
             return Verdict(True, False, "box_dropped", self.progress(s))
@@ -149,18 +201,10 @@ class Evaluator:
             if self.released_since is None:
                 self.released_since = s.time_s
             if s.time_s - self.released_since >= b.release_s:
-                self.success_time_s = s.time_s
                 return Verdict(True, True, None, 1.0)
         else:
             self.released_since = None
-        return Verdict(s.time_s >= self.time_limit_s, False, None, self.progress(s))
+        return None
 
     def timeout_mode(self, s: TaskState, ink_visibility=None) -> str:
-        """The failure mode of an episode that reached the time limit."""
-        if self.kind == "box_lift":
-            return "timeout_not_placed" if self.ever_lifted else "grasp_failed"
-        if self.kind == "wipe_whiteboard" and not self.ever_held_wiper:
-            return "grasp_failed"
-        if ink_visibility is not None:
-            return ink_visibility.failure_mode()
-        return "timeout_ink_left_visible"
+        return "timeout_not_placed" if self.ever_lifted else "grasp_failed"
