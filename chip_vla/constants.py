@@ -23,6 +23,8 @@ BATCH_ACTION_PAD = "action_is_pad"  # (B, H) bool, True where padded past the ep
 BATCH_INSTRUCTION = "instruction"  # list[str] of length B
 BATCH_TASK_INDEX = "task_index"  # (B,) int
 BATCH_EMBODIMENT = "embodiment_id"  # (B,) int
+BATCH_STATE_HISTORY = "state_history"  # (B, n_hist, 58) past measured states (ChipVLAConfig.state_history)
+BATCH_IMAGE_FEATURES = "image_features"  # (B, n_cams, P, C) cached frozen-encoder tokens (train.feature_cache)
 
 # rates
 FPS = 20  # dataset / policy rate [Hz]

@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from chip_vla.runtime.executor import add_executor_arguments
+
 HELP = "record task demonstrations in sim (scripted teleoperator) into a LeRobot v3.0 dataset"
 
 
@@ -32,13 +34,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--compliance", type=float, nargs=2, default=None, metavar=("LEFT", "RIGHT"),
                    help="expert only: fixed 1/k per hand [m/N] instead of the operator's phase-wise choice")
     p.add_argument("--time-limit", type=float, default=None, help="override the task's time limit [s]")
-    p.add_argument("--vcodec", default="libsvtav1", help="video codec (LeRobot's encoder; e.g. libsvtav1, h264)")
+    p.add_argument("--vcodec", default="hevc",
+                   help="video codec: hevc (default: lossless planar RGB, the training frame is the recorded one) "
+                        "or a lossy LeRobot codec at crf 30 (libsvtav1, h264: smaller files)")
+    p.add_argument("--action-noise", type=float, default=0.0, metavar="SIGMA",
+                   help="DART-style corrective data: execute the expert action + N(0, SIGMA^2) on the wrist "
+                        "positions [m] and rotations [rad], record the clean expert action (flagged per episode "
+                        "in meta/chip_vla.json as info.action_noise); default 0 (off)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_executor_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     from chip_vla.data.errors import DataError
     from chip_vla.data.recorder import RecorderConfig, record_episodes
+    from chip_vla.runtime.executor import ExecutorError, ExecutorSpec
     from chip_vla.tasks import TaskError, load_task
     from chip_vla.tasks.sim_source import TaskEpisodeSource
 
@@ -50,11 +60,15 @@ def run(args: argparse.Namespace) -> int:
         kind, target = ("expert", None) if args.policy == "expert" else ("import", args.policy)
         source = TaskEpisodeSource(task_id=task.id, image_size=tuple(args.image_size), policy_kind=kind,
                                    policy_target=target, compliance=tuple(args.compliance) if args.compliance else None,
-                                   time_limit_s=args.time_limit)
+                                   time_limit_s=args.time_limit, action_noise=args.action_noise)
+        video = {} if args.vcodec == "hevc" else dict(vcodec=args.vcodec, pix_fmt="yuv420p", crf=30, preset=None,
+                                                       extra_options={})
         cfg = RecorderConfig(task_id=task.id, instruction=task.instruction, image_size=tuple(args.image_size),
-                             cameras=source.cameras(), keep_failures=args.keep_failures, seed=args.seed,
-                             vcodec=args.vcodec)
-    except (TaskError, ValueError) as e:
+                             cameras=source.cameras(), keep_failures=args.keep_failures, seed=args.seed, **video)
+        executor = None
+        if args.executor == "ray" or args.workers > 1:  # sims in workers, this process encodes and writes
+            executor = ExecutorSpec(kind=args.executor, workers=args.workers, ray_address=args.ray_address).make()
+    except (TaskError, ValueError, ExecutorError) as e:
         print(f"chip-vla collect: {e}", file=sys.stderr)
         return 2
     bar = None
@@ -73,8 +87,8 @@ def run(args: argparse.Namespace) -> int:
                                 f"({stats['ok']} ok / {stats['failed']} failed)")
 
     try:
-        s = record_episodes(source, args.out, args.episodes, cfg, resume=args.resume, workers=args.workers,
-                            on_episode=on_episode)
+        s = record_episodes(source, args.out, args.episodes, cfg, resume=args.resume,
+                            workers=executor.slots if executor else 1, executor=executor, on_episode=on_episode)
     except DataError as e:
         print(f"chip-vla collect: {e}", file=sys.stderr)
         return 1

@@ -2,9 +2,12 @@
 
 :class:`PolicyRunner` is the action source the evaluator (``chip_vla.tasks.evaluate``) runs for a
 learned policy. Every ``n_action_steps`` policy steps (default 8 of the 16-step chunk, 0.4 s) it
-renders the binocular pair — only then: between queries the sim runs without cameras — resizes it
-to the policy's ``image_size`` (the same resampling as the training frame cache), and asks the
-chunk source for ``(H, 35)`` actions. :class:`~chip_vla.runtime.chunking.ChunkExecutor` executes
+renders the binocular pair — only then: between queries the sim runs without cameras — brings it
+to the policy's pixels through the one image path (:func:`chip_vla.runtime.sim.policy_pixels.policy_view`:
+render size → the training dataset's stored size → the policy's ``image_size``, the chain training
+frames went through), and asks the chunk source for ``(H, 35)`` actions. A policy with a state
+history (``state_history`` in its config) gets the measured states of the last steps too (the
+first state repeated before the episode had them, as in training). :class:`~chip_vla.runtime.chunking.ChunkExecutor` executes
 the chunk (optional temporal ensembling); the env interpolates the targets from 20 Hz to the
 100 Hz controller and passes compliance, closure and base commands on every control step.
 
@@ -33,7 +36,14 @@ from typing import Any
 import numpy as np
 
 from chip_vla import layout
-from chip_vla.constants import BATCH_IMAGES, BATCH_INSTRUCTION, BATCH_STATE, CAMERA_NAMES, FPS
+from chip_vla.constants import (
+    BATCH_IMAGES,
+    BATCH_INSTRUCTION,
+    BATCH_STATE,
+    BATCH_STATE_HISTORY,
+    CAMERA_NAMES,
+    FPS,
+)
 from chip_vla.runtime.chunking import ChunkConfig, ChunkExecutor
 from chip_vla.runtime.control.types import BaseCommand, ControlInput
 from chip_vla.runtime.errors import ChipRuntimeError
@@ -105,6 +115,10 @@ class PolicyRunner:
         self.warmup_ms: float | None = None
         self._pool = None
         self._pending = None
+        cfg = getattr(source, "config", None)
+        self.stored_size = getattr(cfg, "stored_image_size", None)
+        self.history = tuple(int(k) for k in (getattr(cfg, "state_history", ()) or ()))
+        self._states: list[np.ndarray] = []
 
     # ------------------------------------------------------------------ evaluator interface
     def reset(self, env, seed: int) -> None:
@@ -112,6 +126,7 @@ class PolicyRunner:
         check_schema(self.schema, env.spec.instruction, env.spec.id, self.name, self.cfg.allow_unseen_task)
         self.executor.reset()
         self._pending = None
+        self._states = []
         self.rng = np.random.default_rng(int(seed))
         self.latencies_ms: list[float] = []
         self.errors: list[str] = []
@@ -127,6 +142,9 @@ class PolicyRunner:
 
     def select_action(self, obs) -> np.ndarray:
         t = self.env.steps / FPS
+        if self.history:
+            self._states.append(np.asarray(obs.state, np.float32))
+            del self._states[:-(max(self.history) + 1)]
         if self._pending is not None and self._pending[0].done():
             fut, t_obs = self._pending
             self._pending = None
@@ -147,13 +165,16 @@ class PolicyRunner:
     # ------------------------------------------------------------------ internals
     def observation(self, obs) -> dict[str, Any]:
         """The policy's observation dict for the env's current state (one sample, unbatched)."""
-        from chip_vla.data.video import resize_rgb
+        from chip_vla.runtime.sim.policy_pixels import policy_view
 
-        s = self.schema.image_size
         pair = self.env.render_stereo()
         self.last_images, self.last_query_step = pair, self.env.steps
-        imgs = np.stack([resize_rgb(pair[c], (s, s)).transpose(2, 0, 1) for c in self.schema.cameras])
-        return {BATCH_IMAGES: imgs, BATCH_STATE: np.asarray(obs.state, np.float32), BATCH_INSTRUCTION: obs.instruction}
+        imgs = policy_view(pair, self.schema.cameras, self.schema.image_size, self.stored_size)
+        out = {BATCH_IMAGES: imgs, BATCH_STATE: np.asarray(obs.state, np.float32), BATCH_INSTRUCTION: obs.instruction}
+        if self.history:
+            past = self._states or [np.asarray(obs.state, np.float32)]
+            out[BATCH_STATE_HISTORY] = np.stack([past[max(len(past) - 1 - k, 0)] for k in self.history])
+        return out
 
     def _query(self, obs, t: float) -> None:
         """Ask for a chunk for the observation at ``t``: now (sim), or in a worker thread (asynchronous)."""
@@ -199,6 +220,8 @@ class PolicyRunner:
         s = self.schema
         obs = {BATCH_IMAGES: np.zeros((len(s.cameras), 3, s.image_size, s.image_size), np.uint8),
                BATCH_STATE: np.zeros(s.state_dim, np.float32), BATCH_INSTRUCTION: env.spec.instruction}
+        if self.history:
+            obs[BATCH_STATE_HISTORY] = np.zeros((len(self.history), s.state_dim), np.float32)
         t0 = time.perf_counter()
         try:
             self.source.predict_action_chunk(obs, noise=np.zeros((1, s.chunk, s.action_dim), np.float32))
