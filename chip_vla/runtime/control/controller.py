@@ -27,12 +27,19 @@ diagonal share of the task stiffness at the physics rate; at steady state the la
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
 from typing import Protocol
 
+import mujoco
 import numpy as np
 
 from chip_vla.layout import COMPLIANCE_MAX, COMPLIANCE_MIN
+from chip_vla.runtime.control.config import (
+    ControllerConfig,
+    ControllerDiagnostics,
+    ImpedanceConfig,
+    ReachEnvelope,
+    clamp_compliance,
+)
 from chip_vla.runtime.control.kinematics import (
     ARMS,
     LEFT_LEG,
@@ -40,16 +47,17 @@ from chip_vla.runtime.control.kinematics import (
     RIGHT_LEG,
     WAIST,
     WRISTS,
-    IKConfig,
     IKTargets,
     ReferenceIK,
     RobotState,
     rot_error_w,
 )
-from chip_vla.runtime.control.locomotion import LowerBodyPlanner, PlannerConfig, PlannerOutput
+from chip_vla.runtime.control.locomotion import LowerBodyPlanner, PlannerOutput, yaw_of
 from chip_vla.runtime.control.types import ControlInput, MotorCommand, Proprio, ThreePoint
 from chip_vla.runtime.sim.g1 import G1Model
 
+__all__ = ["ControllerConfig", "ControllerDiagnostics", "ImpedanceConfig", "LocalController", "ModelBasedController",
+           "ReachEnvelope", "StepDiagnostics", "clamp_compliance"]
 log = logging.getLogger(__name__)
 
 
@@ -92,80 +100,12 @@ class LocalController(Protocol):
         ...
 
 
-@dataclass(frozen=True)
-class ReachEnvelope:
-    """Box (root frame) and radius from the shoulder that wrist targets are saturated to."""
-
-    lo: tuple[float, float, float] = (-0.15, -0.70, -0.45)
-    hi: tuple[float, float, float] = (0.70, 0.70, 0.70)
-    max_reach: float = 0.52  # from the shoulder pitch joint [m]
-    head_lo: tuple[float, float, float] = (-0.25, -0.30, 0.15)
-    head_hi: tuple[float, float, float] = (0.30, 0.30, 0.60)
-
-
-@dataclass(frozen=True)
-class ImpedanceConfig:
-    """Wrist impedance."""
-
-    k_max: float = 4000.0  # stiffest translational stiffness (1/k = 0) [N/m]
-    k_min: float = 1.0 / COMPLIANCE_MAX  # softest, at 1/k = 0.05 [N/m]
-    k_rot: float = 25.0  # rotational stiffness [N m/rad]
-    max_force: float = 40.0  # spring force bound [N] (the arm motors saturate beyond ~this)
-    zeta: float = 0.9  # damping ratio of the translational spring
-    rot_damping: float = 0.6  # [N m s/rad]
-    eff_mass: float = 1.2  # effective hand mass for the damping law [kg]
-    min_joint_damping: float = 0.3  # [N m s/rad] null-space (elbow swivel) damping
-    null_stiffness: float = 6.0  # null-space posture stiffness [N m/rad]
-    unidirectional: bool = False  # compliant only along `axis` (hand frame), stiff across
-    axis: tuple[float, float, float] = (0.0, 0.0, 1.0)  # hand-frame axis of the compliant direction
-    damper_alpha: tuple[float, float] = (0.0, 0.0)  # target damper alpha per hand (0 = off)
-
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    """Model-based compliant controller."""
-
-    control_dt: float = 0.01  # control period [s] (physics steps in between; the arm coupling runs every step)
-    impedance: ImpedanceConfig = field(default_factory=ImpedanceConfig)
-    ik: IKConfig = field(default_factory=IKConfig)
-    planner: PlannerConfig = field(default_factory=PlannerConfig)
-    reach: ReachEnvelope = field(default_factory=ReachEnvelope)
-    waist_kp: float = 600.0  # [N m/rad]
-    waist_kd: float = 12.0
-    # leg PD gains per joint (hip pitch, roll, yaw, knee, ankle pitch, ankle roll) [N m/rad], [N m s/rad];
-    # the ankles must be stiffer than the inverted pendulum (m g l ~ 240 N m/rad for both feet).
-    leg_kp: tuple[float, ...] = (300.0, 300.0, 200.0, 350.0, 300.0, 150.0)
-    leg_kd: tuple[float, ...] = (6.0, 6.0, 4.0, 8.0, 5.0, 3.0)
-    ff_accel: bool = True  # feed-forward M * qdd_ref of the reference motion
-    accel_filter: float = 0.3  # low-pass factor on qdd_ref (0..1, 1 = none)
-
-    def __post_init__(self) -> None:
-        if not 0.001 <= self.control_dt <= 0.05:
-            raise ValueError(f"ControllerConfig.control_dt must be in [0.001, 0.05] s, got {self.control_dt}")
-
-
-@dataclass
-class ControllerDiagnostics:
-    """What the last step did (for logs, tests and the sim's assist)."""
-
-    q_ref: np.ndarray
-    wrist_target_r: np.ndarray  # (2, 3) wrist targets after saturation/damper
-    stiffness: np.ndarray  # (2,) translational stiffness used [N/m]
-    saturated: np.ndarray  # (29,) bool: command beyond the motor effort limit
-    target_clipped: np.ndarray  # (3,) bool: target saturated to the envelope
-    planner: PlannerOutput | None = None
-    warnings: list[str] = field(default_factory=list)
-
-
-def clamp_compliance(c: np.ndarray) -> tuple[np.ndarray, bool]:
-    c = np.asarray(c, float)
-    out = np.minimum(np.maximum(c, COMPLIANCE_MIN), COMPLIANCE_MAX)
-    # float32 policies and interpolation give 0.05 + 1e-9: rounding, not a command out of range to warn about
-    return out, bool(np.any(np.abs(out - c) > 1e-6))
-
-
 class ModelBasedController:
-    """Task-space impedance arms + IK waist + planner legs, on the MuJoCo model of the G1."""
+    """Task-space impedance arms + IK waist + planner legs, on the MuJoCo model of the G1.
+
+    ``config.impl`` picks the step's implementation: ``"compiled"`` (numba kernels,
+    :mod:`chip_vla.runtime.control.compiled`) or ``"python"`` (the stages below, the reference oracle).
+    """
 
     def __init__(self, g1: G1Model, config: ControllerConfig | None = None, q_nominal: np.ndarray | None = None):
         self.cfg = config or ControllerConfig()
@@ -174,8 +114,6 @@ class ModelBasedController:
         qn = g1.home_qpos[g1.joint_qpos] if q_nominal is None else q_nominal
         self.ik = ReferenceIK(g1, qn, self.cfg.ik)
         # foot-site height above the floor when standing flat at the keyframe
-        import mujoco
-
         d = mujoco.MjData(g1.model)
         d.qpos[:] = g1.home_qpos
         mujoco.mj_kinematics(g1.model, d)
@@ -200,6 +138,11 @@ class ModelBasedController:
         self._leg_kd = np.tile(self.cfg.leg_kd, 2)
         self._damper_target = np.zeros((2, 3))
         self._prev_cmd_wrist = np.zeros((2, 3))
+        self._compiled = None
+        if self.cfg.impl == "compiled":
+            from chip_vla.runtime.control.compiled import CompiledStep  # numba loads only when asked for
+
+            self._compiled = CompiledStep(self)
 
     # ------------------------------------------------------------------ lifecycle
     def reset(self, proprio: Proprio) -> None:
@@ -207,8 +150,6 @@ class ModelBasedController:
         self.ik.reset(proprio.q)
         feet = np.stack([self.state.d.site_xpos[self.state.foot[n]].copy() for n in ("left_foot", "right_foot")])
         feet[:, 2] = self.foot_site_height
-        from chip_vla.runtime.control.locomotion import yaw_of
-
         self.planner.reset(feet, yaw_of(self.state.root_rot_w), float(self.state.root_pos_w[2]))
         self._q_ref_prev = None
         self._dq_ref_prev[:] = 0
@@ -218,6 +159,8 @@ class ModelBasedController:
             p, _ = self.ik.pose_r(self.ik.site[name])
             self._damper_target[k] = p
             self._prev_cmd_wrist[k] = p
+        if self._compiled is not None:
+            self._compiled.reset()
 
     def current_targets(self) -> ThreePoint:
         """The 3-point poses of the reference (root frame): a hold target after reset."""
@@ -242,8 +185,48 @@ class ModelBasedController:
     def _update_state(self, pr: Proprio) -> None:
         self.state.update(pr.q, pr.dq, pr.base_pos, pr.base_quat, pr.base_linvel, pr.base_angvel)
 
-    # ------------------------------------------------------------------ safety
+    # ------------------------------------------------------------------ step
+    def step(self, cmd: ControlInput, proprio: Proprio) -> MotorCommand:
+        cmd, comp, warnings = self._validate(cmd)
+        if self._compiled is not None:
+            return self._compiled.step(cmd, comp, proprio, warnings)
+        self._update_state(proprio)
+        targets, clipped = self._saturate(cmd.targets)
+        self._damp(targets)
+        plan, q_ref, dq_ref = self._plan_and_ik(cmd, targets)
+        q = proprio.q
+        bias, ff = self._dynamics_terms()
+        kp, kd, tau, q_des = np.zeros(29), np.zeros(29), np.zeros(29), q.copy()
+        stiff, waist_load, coupling = self._arm_impedance(comp, q, q_ref, bias, ff, kp, kd, tau)
+        self._waist(q_ref, bias, ff, waist_load, q_des, kp, kd, tau)
+        self._legs(plan, q_ref, q_des, kp, kd, tau)
+        self.diag = ControllerDiagnostics(q_ref=q_ref, wrist_target_r=targets.pos[1:3].copy(), stiffness=stiff,
+                                          saturated=np.abs(tau) > self.effort, target_clipped=clipped, planner=plan,
+                                          warnings=warnings)
+        return MotorCommand(q=q_des, dq=dq_ref.copy(), kp=kp, kd=kd, tau=tau, coupling=coupling)
+
+    # stage 1 (both implementations) -------------------------------------------------------------
+    def _validate(self, cmd: ControlInput) -> tuple[ControlInput, np.ndarray, list[str]]:
+        """A non-finite command holds the last valid one; 1/k clamped to its range (with a warning)."""
+        warnings: list[str] = []
+        if not (np.all(np.isfinite(cmd.targets.pos)) and np.all(np.isfinite(cmd.targets.rot))
+                and np.all(np.isfinite(cmd.compliance)) and np.all(np.isfinite(cmd.hands))):
+            if self._last_valid is None:
+                raise ValueError("first controller command contains NaN/inf; nothing valid to hold")
+            warnings.append("non-finite command rejected: holding the last valid targets")
+            cmd = self._last_valid
+        else:
+            self._last_valid = cmd
+        comp, was_clamped = clamp_compliance(cmd.compliance)
+        if was_clamped:
+            warnings.append(f"compliance {np.round(cmd.compliance, 4).tolist()} clamped to "
+                            f"[{COMPLIANCE_MIN}, {COMPLIANCE_MAX}] m/N")
+            log.warning(warnings[-1])
+        return cmd, comp, warnings
+
+    # stage 2: saturate + damper -------------------------------------------------------------------
     def _saturate(self, t: ThreePoint) -> tuple[ThreePoint, np.ndarray]:
+        """Head target to its box; wrist targets to their box and the reach sphere about each shoulder."""
         r = self.cfg.reach
         out = t.copy()
         clipped = np.zeros(3, bool)
@@ -261,33 +244,12 @@ class ModelBasedController:
             out.pos[1 + k] = p
         return out, clipped
 
-    # ------------------------------------------------------------------ step
-    def step(self, cmd: ControlInput, proprio: Proprio) -> MotorCommand:
-        cfg = self.cfg
-        imp = cfg.impedance
-        warnings: list[str] = []
-        if not (np.all(np.isfinite(cmd.targets.pos)) and np.all(np.isfinite(cmd.targets.rot))
-                and np.all(np.isfinite(cmd.compliance)) and np.all(np.isfinite(cmd.hands))):
-            if self._last_valid is None:
-                raise ValueError("first controller command contains NaN/inf; nothing valid to hold")
-            warnings.append("non-finite command rejected: holding the last valid targets")
-            cmd = self._last_valid
-        else:
-            self._last_valid = cmd
-        comp, was_clamped = clamp_compliance(cmd.compliance)
-        if was_clamped:
-            warnings.append(f"compliance {np.round(cmd.compliance, 4).tolist()} clamped to "
-                            f"[{COMPLIANCE_MIN}, {COMPLIANCE_MAX}] m/N")
-            log.warning(warnings[-1])
-        self._update_state(proprio)
+    def _damp(self, targets: ThreePoint) -> None:
+        """Target damper g_t = a x_eef + (1 - a) g_{t-1} per hand (moves with the commanded target), in place."""
         st = self.state
-        targets, clipped = self._saturate(cmd.targets)
-
-        # target damper g_t = a x_eef + (1 - a) g_{t-1} (per hand; moves with the commanded target)
-        R_rw = st.root_rot_w
-        p_rw = st.root_pos_w
+        R_rw, p_rw = st.root_rot_w, st.root_pos_w
         for k, name in enumerate(WRISTS):
-            a = imp.damper_alpha[k]
+            a = self.cfg.impedance.damper_alpha[k]
             if a > 0:
                 x_r = R_rw.T @ (st.d.site_xpos[st.site[name]] - p_rw)
                 self._damper_target[k] += targets.pos[1 + k] - self._prev_cmd_wrist[k]
@@ -298,42 +260,40 @@ class ModelBasedController:
                 self._damper_target[k] = targets.pos[1 + k]
                 self._prev_cmd_wrist[k] = targets.pos[1 + k].copy()
 
-        # lower-body plan and reference IK
+    # stage 3: plan + IK ---------------------------------------------------------------------------
+    def _plan_and_ik(self, cmd: ControlInput, targets: ThreePoint):
+        """Lower-body plan, reference IK q_ref, its rate dq_ref and the filtered qdd_ref."""
+        cfg, st = self.cfg, self.state
         feet_meas = np.stack([st.d.site_xpos[st.foot[n]] for n in ("left_foot", "right_foot")])
-        plan = self.planner.update(cmd.base, st.com_w(), st.com_vel_w(), p_rw, cfg.control_dt, feet_meas)
+        plan = self.planner.update(cmd.base, st.com_w(), st.com_vel_w(), st.root_pos_w, cfg.control_dt, feet_meas)
         ik_t = IKTargets(head_pos=targets.pos[0], head_rot=targets.rot[0], wrist_pos=targets.pos[1:3],
                          wrist_rot=targets.rot[1:3], foot_pos=plan.foot_pos_r, foot_rot=plan.foot_rot_r)
         q_ref = self.ik.solve(ik_t)
-        if self._q_ref_prev is None:
-            dq_ref = np.zeros(29)
-        else:
-            dq_ref = (q_ref - self._q_ref_prev) / cfg.control_dt
+        dq_ref = np.zeros(29) if self._q_ref_prev is None else (q_ref - self._q_ref_prev) / cfg.control_dt
         ddq = (dq_ref - self._dq_ref_prev) / cfg.control_dt
         self._ddq_ref += cfg.accel_filter * (ddq - self._ddq_ref)
         self._q_ref_prev = q_ref.copy()
         self._dq_ref_prev = dq_ref.copy()
+        return plan, q_ref, dq_ref
 
-        q = proprio.q
-        dof = self.g1.joint_dof
+    def _dynamics_terms(self) -> tuple[np.ndarray, np.ndarray]:
+        """(29,) bias forces and the feed-forward M qdd_ref of the reference motion (legs excluded)."""
+        st, dof = self.state, self.g1.joint_dof
         bias = st.bias()[dof]
-        if cfg.ff_accel:
-            acc = np.zeros(self.g1.model.nv)
-            acc[dof] = self._ddq_ref
-            acc[dof[LEGS]] = 0.0
-            ff_inertia = st.mass_times(acc)[dof]
-        else:
-            ff_inertia = np.zeros(29)
+        if not self.cfg.ff_accel:
+            return bias, np.zeros(29)
+        acc = np.zeros(self.g1.model.nv)
+        acc[dof] = self._ddq_ref
+        acc[dof[LEGS]] = 0.0
+        return bias, st.mass_times(acc)[dof]
 
-        kp = np.zeros(29)
-        kd = np.zeros(29)
-        tau = np.zeros(29)
-        q_des = q.copy()
-        dq_des = dq_ref.copy()
-        stiff = np.zeros(2)
-        waist_load = np.zeros(3)
+    # stage 4: arm impedance -----------------------------------------------------------------------
+    def _arm_impedance(self, comp, q, q_ref, bias, ff, kp, kd, tau):
+        """Task-space impedance per arm into kp, kd, tau (in place); returns stiffness, waist load, coupling."""
+        imp, st, dof = self.cfg.impedance, self.state, self.g1.joint_dof
+        R_rw, p_rw = st.root_rot_w, st.root_pos_w
+        stiff, waist_load = np.zeros(2), np.zeros(3)
         coupling: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-
-        # ---- arms: task-space impedance
         for k, (name, cols) in enumerate(zip(WRISTS, ARMS, strict=True)):
             sid = st.site[name]
             x_w, R_w = st.site_pose_w(sid)
@@ -352,21 +312,19 @@ class ModelBasedController:
             else:
                 K = k_c * self._eye3
             jp, jr = st.jac_site(sid)
-            Jp = jp[:, dof[cols]]
-            Jr = jr[:, dof[cols]]
+            Jp, Jr = jp[:, dof[cols]], jr[:, dof[cols]]
             F = K @ (x_d - x_w)
             fn = float(np.linalg.norm(F))
             if fn > imp.max_force:  # bounded spring force (a stiff switch far from the target)
                 F *= imp.max_force / fn
             M_rot = imp.k_rot * rot_error_w(R_d, R_w)
             tau_task = Jp.T @ F + Jr.T @ M_rot
-            # null-space posture (statically consistent projector)
             # (near-)exact projector onto the null space of J: a visibly regularised one (1e-4) leaked
             # ~1 N into the task near singular directions and broke the law by 20 %
             J = np.vstack([Jp, Jr])
             N = self._eye7 - J.T @ np.linalg.solve(J @ J.T + 1e-10 * self._eye6, J)
             tau_null = N @ (imp.null_stiffness * (q_ref[cols] - q[cols]))
-            tau[cols] = tau_task + tau_null + bias[cols] + ff_inertia[cols]
+            tau[cols] = tau_task + tau_null + bias[cols] + ff[cols]
             # linearised stiffness and the damping law as motor gains
             Kq = Jp.T @ K @ Jp + imp.k_rot * (Jr.T @ Jr) + imp.null_stiffness * N
             kp[cols] = np.maximum(np.diag(Kq), 0.0)
@@ -379,25 +337,24 @@ class ModelBasedController:
             coupling.append((cols, C, E))
             # static load the task force puts on the waist
             waist_load += jp[:, dof[WAIST]].T @ F + jr[:, dof[WAIST]].T @ M_rot
+        return stiff, waist_load, coupling
 
-        # ---- waist: stiff PD to the head IK + load compensation
+    # stage 5: waist -------------------------------------------------------------------------------
+    def _waist(self, q_ref, bias, ff, waist_load, q_des, kp, kd, tau) -> None:
+        """Stiff PD to the head IK + the arms' load compensation (in place)."""
         w = WAIST
         q_des[w] = q_ref[w]
-        kp[w] = cfg.waist_kp
-        kd[w] = cfg.waist_kd
-        tau[w] = bias[w] + ff_inertia[w] + waist_load
+        kp[w] = self.cfg.waist_kp
+        kd[w] = self.cfg.waist_kd
+        tau[w] = bias[w] + ff[w] + waist_load
 
-        # ---- legs: PD to the planner IK + gravity/contact feed-forward
+    # stage 6: legs --------------------------------------------------------------------------------
+    def _legs(self, plan: PlannerOutput, q_ref, q_des, kp, kd, tau) -> None:
+        """PD to the planner IK + gravity/contact feed-forward (in place)."""
         q_des[LEGS] = q_ref[LEGS]
         kp[LEGS] = self._leg_kp
         kd[LEGS] = self._leg_kd
         tau[LEGS] = self._leg_feedforward(plan)[LEGS]
-
-        saturated = np.abs(tau) > self.effort
-        self.diag = ControllerDiagnostics(q_ref=q_ref, wrist_target_r=targets.pos[1:3].copy(), stiffness=stiff,
-                                          saturated=saturated, target_clipped=clipped, planner=plan,
-                                          warnings=warnings)
-        return MotorCommand(q=q_des, dq=dq_des, kp=kp, kd=kd, tau=tau, coupling=coupling)
 
     def _leg_feedforward(self, plan: PlannerOutput) -> np.ndarray:
         """Leg torques that hold the body's weight, shared by the feet in contact."""
