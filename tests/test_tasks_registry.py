@@ -64,7 +64,7 @@ def test_the_shipped_file_parses_from_a_copy(tmp_path):
     (lambda t: t.replace("time_limit_s = 120.0", 'time_limit_s = "two minutes"'), "time_limit_s", "number"),
     (lambda t: t.replace("left = 0.02", "left = 0.5"), "compliance.left", "outside"),
     (lambda t: t.replace("squeeze_m = 0.10", "squeeze_mm = 0.10"), "expert.squeeze_mm", "unknown key"),
-    (lambda t: t.replace('kind = "box_lift"', 'kind = "box_throw"'), "kind", "registered kinds are: box_lift, hold_and_wipe, wipe_whiteboard"),
+    (lambda t: t.replace('kind = "box_lift"', 'kind = "box_throw"'), "kind", "is not a registered kind; registered kinds are: box_lift, hold_and_wipe"),
     (lambda t: t.replace("assist = false", "assist = 0"), "grasp.assist", "true/false"),
     (lambda t: t.replace('id = "box_lift"', 'id = "other"'), "id", "file name"),
 ])
