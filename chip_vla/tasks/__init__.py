@@ -1,6 +1,6 @@
 """The CHIP tasks in sim: task files as data, scenes, ink, grasp model, scripted teleoperator, evaluator.
 
-Light to import: the registry (:func:`task_ids`, :func:`load_task`) reads ``tasks/*.toml`` without
+Light to import: the registry (:func:`task_ids`, :func:`load_task`) reads ``chip_vla/tasks/specs/*.toml`` (package data) without
 importing MuJoCo. Everything heavy lives in submodules (``env``, ``expert``, ``evaluate``).
 """
 

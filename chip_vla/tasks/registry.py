@@ -1,8 +1,9 @@
-"""Task registry: ``tasks/<id>.toml`` files, read on demand. An unknown id lists the ids that exist."""
+"""Task registry: ``chip_vla/tasks/specs/<id>.toml`` files (package data), read on demand. An unknown id lists the ids that exist."""
 
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import os
 import tomllib
 from pathlib import Path
@@ -12,7 +13,9 @@ from chip_vla.tasks.kind import UnknownKindError, get_kind, kind_ids, load_plugi
 from chip_vla.tasks.schema import parse
 from chip_vla.tasks.spec import TaskSpec
 
-TASKS_DIR = Path(os.environ.get("CHIP_VLA_TASKS_DIR", Path(__file__).resolve().parents[2] / "tasks"))
+# shipped as package data (chip_vla/tasks/specs/*.toml), so a wheel or `pip install .` has the tasks too;
+# CHIP_VLA_TASKS_DIR points the registry at another folder of task files
+TASKS_DIR = Path(os.environ.get("CHIP_VLA_TASKS_DIR", str(importlib.resources.files("chip_vla.tasks") / "specs")))
 SUFFIX = ".toml"
 
 
