@@ -11,6 +11,8 @@ from chip_vla.chip.perturbation import (
     ComplianceConfig,
     ForceSchedule,
     ForceScheduleConfig,
+    displacement_curriculum,
+    paper_force_config,
     sample_compliance,
     trapezoid,
 )
@@ -58,7 +60,7 @@ def test_trapezoid_profile():
 
 
 def test_force_schedule_ranges_and_profile():
-    cfg = ForceScheduleConfig()
+    cfg = paper_force_config()  # F ~ U(0, 40) N
     sched = ForceSchedule(cfg, num_envs=200, num_hands=2, seed=3)
     dt, steps = 0.02, 1000
     forces = np.empty((steps, 200, 2, 3))
@@ -81,6 +83,36 @@ def test_force_schedule_ranges_and_profile():
     np.testing.assert_allclose(dirs, dirs[0][None].repeat(len(seg), 0), atol=1e-9)
     assert m[seg].argmax() not in (0, len(seg) - 1)  # rises, then falls
     assert np.all(np.diff(m[seg][: len(seg) // 5]) >= -1e-9)  # monotone ramp up
+
+
+def test_displacement_schedule_respects_the_cap():
+    """Peak from a drawn displacement: (1/k)|f| never exceeds d_max, also after the curriculum moves it."""
+    cfg = ForceScheduleConfig(max_force_n=20.0, peak_mode="displacement", max_displacement_m=0.05)
+    comp = ComplianceConfig(p_stiff=0.3, p_compliant=0.1)
+    s = ForceSchedule(cfg, num_envs=300, num_hands=2, seed=4, compliance_cfg=comp)
+    shift_max, stiff_peaks, starts = 0.0, [], 0
+    for k in range(1500):
+        if k == 700:
+            s.set_max_displacement(displacement_curriculum(1.0, 0.05, 0.12))  # the curriculum's end: 0.12 m
+        f, started = s.step(0.02)
+        starts += int(started.sum())
+        cap = s.max_displacement
+        shift = s.compliance * np.linalg.norm(f, axis=-1)  # (E, H) goal shift of the force acting now [m]
+        if k < 700:
+            assert shift.max() <= 0.05 + 1e-9
+        assert shift.max() <= cap + 1e-9
+        new = started & (s.compliance > 0)
+        assert np.all(s.peak[new] * s.compliance[new] <= cap + 1e-9)
+        assert np.all(s.peak[started] <= 20.0 + 1e-9)
+        stiff_peaks += list(s.peak[started & (s.compliance == 0)])
+        if k >= 1000:
+            shift_max = max(shift_max, shift.max())
+    assert starts > 1000
+    assert shift_max > 0.1  # the new cap is reached, not just respected
+    assert np.mean(stiff_peaks) == pytest.approx(10.0, abs=1.0)  # 1/k = 0: F ~ U(0, 20) N
+    assert displacement_curriculum(0.5, 0.05, 0.15) == pytest.approx(0.10)
+    with pytest.raises(ValueError, match="d_max"):
+        s.set_max_displacement(-0.1)
 
 
 def test_force_schedule_disabled_is_zero():
@@ -107,6 +139,18 @@ def test_compliance_sampling_oversamples_the_modes():
     assert mid.mean() == pytest.approx(0.025, abs=0.001)  # the rest uniform in between
     with pytest.raises(ValueError, match="p_stiff"):
         ComplianceConfig(p_stiff=0.7, p_compliant=0.5)
+
+
+def test_compliance_log_uniform():
+    cfg = ComplianceConfig(p_stiff=0.2, p_compliant=0.0, distribution="log_uniform", min_log=0.002)
+    c = sample_compliance(np.random.default_rng(1), (40000,), cfg)
+    rest = c[c > 0]
+    assert (c == 0).mean() == pytest.approx(0.2, abs=0.01)
+    assert rest.min() >= 0.002 and rest.max() <= 0.05
+    # uniform in log: the median is the geometric mean of the ends
+    assert np.median(rest) == pytest.approx(np.sqrt(0.002 * 0.05), rel=0.05)
+    with pytest.raises(ValueError, match="distribution"):
+        ComplianceConfig(distribution="gamma")
 
 
 def test_compliance_fit_separates_command_from_passive_yield():

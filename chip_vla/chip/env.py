@@ -28,7 +28,7 @@ import mujoco
 import numpy as np
 
 from chip_vla.chip.hindsight import hindsight_goal
-from chip_vla.chip.perturbation import ComplianceConfig, ForceSchedule, ForceScheduleConfig, sample_compliance
+from chip_vla.chip.perturbation import ComplianceConfig, ForceSchedule, ForceScheduleConfig
 from chip_vla.chip.reference import ReferenceConfig, ReferenceLibrary, build_library
 from chip_vla.chip.upper_body import UpperBody, apply_wrist_forces, build_upper_body, three_point_root
 from chip_vla.layout import NUM_JOINTS
@@ -46,8 +46,9 @@ CRITIC_EXTRA = 15  # true force per hand in the root frame / 40 N (6) + unmodifi
 class RewardConfig:
     """Tracking rewards on the reference (paper Tab. rl_rewards; joint terms stand in for body links)."""
 
-    w_point_pos: float = 1.0  # exp(-mean ||p - p_ref||^2 / s^2) over the 3 points
-    sigma_point_pos: float = 0.15  # [m]
+    w_point_pos: float = 1.0  # exp(-||p - p_ref||^2 / s^2), per point (or of the 3-point mean: per_point False)
+    sigma_point_pos: float = 0.15  # [m] (the paper: 0.3 on its mean)
+    per_point: bool = True  # one exp per point, averaged: one hand's large error keeps the other's signal
     w_point_ori: float = 1.0  # exp(-mean angle(R, R_ref)^2 / s^2)
     sigma_point_ori: float = 0.4  # [rad]
     w_joint_pos: float = 1.0  # exp(-mean (q - q_ref)^2 / s^2)
@@ -93,13 +94,14 @@ def tracking_reward(cfg: RewardConfig, q: np.ndarray, dq: np.ndarray, pos: np.nd
                     action: np.ndarray, last_action: np.ndarray, q_lower: np.ndarray,
                     q_upper: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Per-env reward (E,) and its terms, from the state and the **unmodified** reference only."""
-    e_pos = np.mean(np.sum((pos - pos_ref) ** 2, -1), -1)  # (E,)
+    e_pos_i = np.sum((pos - pos_ref) ** 2, -1)  # (E, 3)
     e_ori = np.mean(rotation_angles(rot, rot_ref) ** 2, -1)
     e_q = np.mean((q - q_ref) ** 2, -1)
     e_dq = np.mean((dq - dq_ref) ** 2, -1)
     mid, half = (q_upper + q_lower) / 2, (q_upper - q_lower) / 2 * cfg.soft_limit
     terms = {
-        "point_pos": cfg.w_point_pos * np.exp(-e_pos / cfg.sigma_point_pos**2),
+        "point_pos": cfg.w_point_pos * (np.mean(np.exp(-e_pos_i / cfg.sigma_point_pos**2), -1) if cfg.per_point
+                                        else np.exp(-np.mean(e_pos_i, -1) / cfg.sigma_point_pos**2)),
         "point_ori": cfg.w_point_ori * np.exp(-e_ori / cfg.sigma_point_ori**2),
         "joint_pos": cfg.w_joint_pos * np.exp(-e_q / cfg.sigma_joint_pos**2),
         "joint_vel": cfg.w_joint_vel * np.exp(-e_dq / cfg.sigma_joint_vel**2),
@@ -121,7 +123,8 @@ class ChipEnv:
         self.max_steps = int(round(cfg.episode_s / self.dt))
         self.rng = np.random.default_rng(cfg.seed + 1)
         self.data = [mujoco.MjData(self.ub.model) for _ in range(self.E)]
-        self.forces = ForceSchedule(cfg.force, self.E, 2, seed=cfg.seed + 2, enabled=cfg.mode != "noperturb")
+        self.forces = ForceSchedule(cfg.force, self.E, 2, seed=cfg.seed + 2, enabled=cfg.mode != "noperturb",
+                                    compliance_cfg=cfg.compliance if cfg.mode == "chip" else None)
         self.layout = ObsLayout()
         self.sl = self.layout.offsets()
         _, self.m2i = order_maps()
@@ -132,7 +135,6 @@ class ChipEnv:
         self.clip = np.zeros(E, int)
         self.t = np.zeros(E, int)  # frame index of the state
         self.ep_steps = np.zeros(E, int)
-        self.compliance = np.zeros((E, 2))
         self.force_next = np.zeros((E, 2, 3))  # forces acting during the coming period [N], world
         self.action = np.zeros((E, 17))
         self.last_action = np.zeros((E, 17))
@@ -178,8 +180,7 @@ class ChipEnv:
             self._read(i)
         self.action[idx] = 0.0
         self.last_action[idx] = 0.0
-        self.forces.reset(envs)
-        self.compliance[idx] = self._sample_compliance(idx.size)
+        self.forces.reset(envs)  # also resamples their compliance
         for k in self.hist:
             self.hist[k][idx] = self._frame(k, idx)[:, None, :]
         self.hist["act"][idx] = 0.0
@@ -192,16 +193,13 @@ class ChipEnv:
         self._advance_forces()
         return self.observe()
 
-    def _sample_compliance(self, n: int) -> np.ndarray:
-        if self.cfg.mode != "chip":
-            return np.zeros((n, 2))
-        return sample_compliance(self.rng, (n, 2), self.cfg.compliance)
+    @property
+    def compliance(self) -> np.ndarray:
+        """Commanded 1/k per hand (E, 2) [m/N] (the force schedule resamples it at each perturbation start)."""
+        return self.forces.compliance
 
     def _advance_forces(self) -> None:
-        f, started = self.forces.step(self.dt)
-        self.force_next = f
-        if started.any() and self.cfg.mode == "chip":
-            self.compliance[started] = sample_compliance(self.rng, (int(started.sum()),), self.cfg.compliance)
+        self.force_next, _ = self.forces.step(self.dt)
 
     # ------------------------------------------------------------------ observation
     def reference_frame(self, offset: int = 0) -> tuple[np.ndarray, ...]:

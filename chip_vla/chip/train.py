@@ -46,11 +46,12 @@ class TrainResult:
 
 def policy_from_checkpoint(path: str | Path) -> tuple[ActorCritic, dict]:
     """The ActorCritic and the saved config dict of a checkpoint."""
-    ck = torch.load(path, map_location="cpu", weights_only=False)
-    ppo = ck["config"]["ppo"]
+    ck = torch.load(path, map_location="cpu", weights_only=True)
+    config = json.loads(ck["config"]) if isinstance(ck["config"], str) else ck["config"]
+    ppo = config["ppo"]
     ac = ActorCritic(critic_extra=CRITIC_EXTRA, hidden=tuple(ppo["hidden"]), init_std=ppo["init_std"])
     ac.load_state_dict(ck["model"])
-    return ac.eval(), ck["config"]
+    return ac.eval(), config
 
 
 def plot_curve(curve: list[dict], path: Path, title: str) -> None:
@@ -87,7 +88,7 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool = True) -> TrainResu
     it, env_steps, curve = 0, 0, []
     ck_path = out / "ckpt.pt"
     if ck_path.exists():
-        ck = torch.load(ck_path, map_location="cpu", weights_only=False)
+        ck = torch.load(ck_path, map_location="cpu", weights_only=True)
         ac.load_state_dict(ck["model"])
         opt.load_state_dict(ck["opt"])
         it, env_steps, curve = ck["iteration"], ck["env_steps"], ck["curve"]
