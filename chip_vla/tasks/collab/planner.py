@@ -247,8 +247,7 @@ def plan_grasp(obj: CollabObject, cfg: GraspConfig | None = None, geo: RobotGeom
     geo = geo or RobotGeometry()
     pb = _Problem(obj, cfg, geo)
     cons = [{"type": "ineq", "fun": pb.reach_slack}, {"type": "ineq", "fun": pb.clearance},
-            {"type": "ineq", "fun": pb.hand_order},
-            {"type": "ineq", "fun": lambda x: 1.0 / cfg.safety - pb.cone(x)[0]}]
+            {"type": "ineq", "fun": pb.hand_order}]  # the cone is in the objective, checked after
     res = minimize(pb.objective, pb.x0(), method="SLSQP", bounds=pb.bounds(), constraints=cons,
                    options={"maxiter": 300, "ftol": 1e-9})
     x = res.x
@@ -260,7 +259,7 @@ def plan_grasp(obj: CollabObject, cfg: GraspConfig | None = None, geo: RobotGeom
     if reach.min() < -1e-3:
         raise UngraspableError(f"{tag}: a wrist target is {-reach.min() + geo.reach_margin:.3f} m beyond the "
                                f"{geo.max_reach - geo.reach_margin:.2f} m reach from its shoulder at every stance the "
-                               f"knee clearance allows (object too large); use a smaller object")
+                               f"knee clearance allows (object too large or too high); use a smaller / lower object")
     if clear.min() < -1e-3:
         raise UngraspableError(f"{tag}: a knee / the pelvis comes {clear.min() + cfg.knee_margin:.3f} m from the "
                                f"object (< knee_margin {cfg.knee_margin} m) at every stance in reach")
