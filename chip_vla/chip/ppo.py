@@ -72,7 +72,7 @@ class ActorCritic(nn.Module):
     """Gaussian actor (17 upper-body actions) and privileged critic over the SONIC observation."""
 
     def __init__(self, num_actions: int = 17, critic_extra: int = 15, hidden: tuple[int, ...] = (256, 128),
-                 init_std: float = 1.0) -> None:
+                 init_std: float = 1.0, std_bounds: tuple[float, float] = (1e-3, 10.0)) -> None:
         super().__init__()
         self.register_buffer("idx", torch.as_tensor(actor_indices(), dtype=torch.long))
         n_in = int(self.idx.numel())
@@ -82,6 +82,7 @@ class ActorCritic(nn.Module):
         self.critic = mlp([n_in + critic_extra, *hidden, 1])
         self.log_std = nn.Parameter(torch.full((num_actions,), float(np.log(init_std))))
         self.hidden = hidden
+        self.std_bounds = std_bounds
 
     def actor_in(self, obs: torch.Tensor) -> torch.Tensor:
         return obs[:, self.idx]  # (B, 533)
@@ -93,7 +94,8 @@ class ActorCritic(nn.Module):
         return self.critic(self.critic_norm(torch.cat([self.actor_in(obs), extra], 1))).squeeze(-1)  # (B,)
 
     def dist(self, obs: torch.Tensor) -> torch.distributions.Normal:
-        return torch.distributions.Normal(self.act_mean(obs), self.log_std.exp().expand(obs.shape[0], -1))
+        std = self.log_std.exp().clamp(*self.std_bounds)
+        return torch.distributions.Normal(self.act_mean(obs), std.expand(obs.shape[0], -1))
 
     def update_normalizers(self, obs: torch.Tensor, extra: torch.Tensor) -> None:
         a = self.actor_in(obs)
@@ -105,19 +107,20 @@ class ActorCritic(nn.Module):
 class PPOConfig:
     """PPO hyper-parameters (rsl_rl's defaults where they apply)."""
 
-    steps_per_env: int = 32  # rollout length per iteration
-    epochs: int = 4
+    steps_per_env: int = 64  # rollout length per iteration (x 64 envs = 4096 samples)
+    epochs: int = 5
     minibatches: int = 4
     gamma: float = 0.97
     lam: float = 0.95
     clip: float = 0.2
-    lr: float = 1e-3
-    desired_kl: float | None = None  # adaptive learning rate target (None: fixed lr)
-    entropy_coef: float = 0.005
+    lr: float = 3e-4  # initial; moved by the adaptive schedule
+    desired_kl: float | None = 0.01  # adaptive learning rate target (rsl_rl's; None: fixed lr)
+    entropy_coef: float = 0.0  # issue 9's run: 0.005 let the std grow 0.5 -> 0.74
     value_coef: float = 1.0
     max_grad_norm: float = 1.0
     hidden: tuple[int, ...] = (256, 128)
-    init_std: float = 0.5
+    init_std: float = 0.3
+    std_bounds: tuple[float, float] = (0.05, 0.5)  # the policy std is clamped into this range
 
 
 class RolloutBuffer:
@@ -146,6 +149,15 @@ class RolloutBuffer:
         self.adv = (self.adv - self.adv.mean()) / (self.adv.std() + 1e-8)
 
 
+def adaptive_lr(lr: float, kl: float, desired_kl: float, lo: float = 1e-5, hi: float = 1e-2) -> float:
+    """rsl_rl's schedule: lr / 1.5 when the update's KL exceeds 2 x target, x 1.5 below target / 2, in [lo, hi]."""
+    if kl > 2.0 * desired_kl:
+        return max(lo, lr / 1.5)
+    if 0.0 < kl < desired_kl / 2.0:
+        return min(hi, lr * 1.5)
+    return lr
+
+
 def ppo_update(ac: ActorCritic, opt: torch.optim.Optimizer, buf: RolloutBuffer, cfg: PPOConfig,
                gen: torch.Generator) -> dict[str, float]:
     """One PPO update over the buffer; adapts the learning rate to ``cfg.desired_kl``."""
@@ -167,11 +179,7 @@ def ppo_update(ac: ActorCritic, opt: torch.optim.Optimizer, buf: RolloutBuffer, 
                 mu0, s0, mu1, s1 = flat["mu"][ix], flat["sigma"][ix], dist.mean, dist.stddev
                 kl = (torch.log(s1 / s0) + (s0**2 + (mu0 - mu1) ** 2) / (2 * s1**2) - 0.5).sum(-1).mean()
                 if cfg.desired_kl is not None:
-                    lr = opt.param_groups[0]["lr"]
-                    if kl > 2 * cfg.desired_kl:
-                        lr = max(1e-5, lr / 1.5)
-                    elif 0 < kl < cfg.desired_kl / 2:
-                        lr = min(1e-2, lr * 1.5)
+                    lr = adaptive_lr(opt.param_groups[0]["lr"], float(kl), cfg.desired_kl)
                     for g in opt.param_groups:
                         g["lr"] = lr
             ratio = torch.exp(logp - flat["logp"][ix])

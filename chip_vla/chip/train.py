@@ -83,7 +83,7 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool = True) -> TrainResu
     torch.manual_seed(cfg.seed)
     env = ChipEnv(dataclasses.replace(cfg.env, seed=cfg.seed))
     p = cfg.ppo
-    ac = ActorCritic(critic_extra=CRITIC_EXTRA, hidden=p.hidden, init_std=p.init_std)
+    ac = ActorCritic(critic_extra=CRITIC_EXTRA, hidden=p.hidden, init_std=p.init_std, std_bounds=p.std_bounds)
     opt = torch.optim.Adam(ac.parameters(), lr=p.lr)
     it, env_steps, curve = 0, 0, []
     ck_path = out / "ckpt.pt"
@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--minutes", type=float, default=25.0, help="wall-clock budget of this invocation")
     ap.add_argument("--iterations", type=int, default=100_000, help="cap on total iterations")
     ap.add_argument("--num-envs", type=int, default=64)
-    ap.add_argument("--steps-per-env", type=int, default=32)
+    ap.add_argument("--steps-per-env", type=int, default=64)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
