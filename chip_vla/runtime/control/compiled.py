@@ -1,11 +1,13 @@
 """The compiled controller step: the stages of :class:`ModelBasedController` as numba kernels.
 
 ``ControllerConfig.impl = "compiled"`` (the default) runs the state update, target saturation and
-damper, the reference IK and the impedance / waist / leg command in the kernels of
-:mod:`.kernels` and :mod:`.impedance_kernel`, on preallocated buffers and the controller's own MuJoCo
-datas (the ``state`` and ``ik`` datas stay the ones every reader sees). The lower-body planner stays
-the Python :class:`~chip_vla.runtime.control.locomotion.LowerBodyPlanner` (its state is read by the
-loop and the experts); command validation and the 1/k clamp are shared with the reference. The
+damper, the lower-body planner, the reference IK and the impedance / waist / leg command in the kernels
+of :mod:`.kernels`, :mod:`.planner_kernel` and :mod:`.impedance_kernel`, on preallocated buffers and the
+controller's own MuJoCo datas (the ``state`` and ``ik`` datas stay the ones every reader sees). The
+planner's state is a vector while the kernels run, taken from the
+:class:`~chip_vla.runtime.control.locomotion.LowerBodyPlanner` at ``reset`` and written back to it after
+every step (the loop and the experts read it there). Command validation and the 1/k clamp are shared
+with the reference. The
 kernels compile once (numba, cached to disk next to the modules or in numba's user cache; a progress
 line says so) and are then loaded in well under a second. ``impl = "python"`` is the reference oracle
 the parity tests compare against.
@@ -26,14 +28,16 @@ import numpy as np
 
 from chip_vla.runtime.control import impedance_kernel as ik_k
 from chip_vla.runtime.control import kernels as k
+from chip_vla.runtime.control import planner_kernel as pk
 from chip_vla.runtime.control.config import ControllerDiagnostics
 from chip_vla.runtime.control.kinematics import ARMS, FOOT_SITES, WRISTS
+from chip_vla.runtime.control.locomotion import PlannerOutput
 from chip_vla.runtime.control.types import ControlInput, MotorCommand, Proprio
 
 if TYPE_CHECKING:
     from chip_vla.runtime.control.controller import ModelBasedController
 
-_KERNELS = (k.update_state, k.saturate_and_damp, k.ik_solve, ik_k.reference_rates, ik_k.command)
+_KERNELS = (k.update_state, k.saturate_and_damp, pk.planner_update, k.ik_solve, ik_k.reference_rates, ik_k.command)
 _READY = False
 
 
@@ -95,6 +99,9 @@ class CompiledStep:
         self.last_t, self.has_last, self.last_err = f((5, 12)), f(5, np.bool_), f(5)
         self.q_prev, self.dq_prev, self.ddq = f(29), f(29), f(29)
         self.has_prev = False
+        self.S = ctrl.planner.as_vector()
+        self.foot_h = float(ctrl.planner.foot_h)
+        self.base, self.feet_x, self.plan_out, self.plan_ws = f(4), f((2, 3)), f(6), f(12)
         # per-step buffers
         self.tpos, self.clipped, self.p3 = f((3, 3)), f(3, np.bool_), f(3)
         self.shoulders, self.wrist_x = f((2, 3)), f((2, 3))
@@ -105,7 +112,7 @@ class CompiledStep:
                       f(3), f(7), f(6), f(5, np.bool_), f(5))
         self.cmd_ws = (f((3, nv)), f((3, nv)), f(nv), f(nv), f(29), f(29), f((3, 3)), f(3), f(9), f(3), f(3),
                        f((6, 7)), f((6, 6)), f((6, 7)), f((6, 6)), f((7, 7)), f((7, 7)), f((7, 7)), f(29), f((3, 4)))
-        self._ik_cfg = self._imp_cfg = None
+        self._ik_cfg = self._imp_cfg = self._plan_cfg = None
         self._reach_src = None
 
     def reset(self) -> None:
@@ -114,6 +121,7 @@ class CompiledStep:
         self.has_prev = False
         self.dq_prev[:] = 0.0
         self.ddq[:] = 0.0
+        self.S = self.c.planner.as_vector()
 
     def _pack(self) -> None:
         """Parameters as float arrays, re-read when a config object is replaced (e.g. ``ik.cfg`` in experiments)."""
@@ -124,6 +132,10 @@ class CompiledStep:
                                     ic.posture_gain, ic.max_step], float)
             self.lower, self.upper = c.ik.limits.lower.astype(float), c.ik.limits.upper.astype(float)
             self.q_nom = np.ascontiguousarray(c.ik.q_nominal, float)
+        if c.planner.cfg is not self._plan_cfg:
+            self._plan_cfg = c.planner.cfg
+            self.plan_prm = np.array([getattr(c.planner.cfg, n) for n in pk.PARAMS], float)
+            self.foot_h = float(c.planner.foot_h)
         if c.cfg is not self._imp_cfg:
             cfg = self._imp_cfg = c.cfg
             im = cfg.impedance
@@ -155,9 +167,16 @@ class CompiledStep:
         k.saturate_and_damp(self.tpos, self.clipped, hlo, hhi, rlo, rhi, rmax, self.shoulders, self.alpha,
                             c._damper_target, c._prev_cmd_wrist, xpos[self.root], xmat[self.root], self.wrist_x,
                             self.p3)
-        # lower-body plan (Python) and reference IK
-        plan = c.planner.update(cmd.base, scom[self.root].copy(), c.state.com_vel_w(), xpos[self.root],
-                                c.cfg.control_dt, sxpos[self.feet])
+        # lower-body plan and reference IK
+        b = cmd.base
+        self.base[0], self.base[1], self.base[2], self.base[3] = b.vx, b.vy, b.yaw_rate, b.height
+        self.feet_x[:] = sxpos[self.feet]
+        foot_pos_r, foot_rot_r = np.empty((2, 3)), np.empty((2, 3, 3))  # kept by PlannerOutput
+        po = self.plan_out
+        pk.planner_update(self.S, self.plan_prm, self.foot_h, self.base, scom[self.root], c.state.d.subtree_linvel[
+            self.root], xpos[self.root], c.cfg.control_dt, self.feet_x, foot_pos_r, foot_rot_r, po, self.plan_ws)
+        c.planner.load_vector(self.S)
+        plan = PlannerOutput(foot_pos_r, foot_rot_r, po[0:3].copy(), float(po[3]), float(po[4]), bool(po[5]))
         self.tp5[0:3] = self.tpos
         self.tp5[3:5] = plan.foot_pos_r
         self.tr5[0:3] = cmd.targets.rot

@@ -90,6 +90,26 @@ class LowerBodyPlanner:
         self.last_moving = False
         self._settled = False  # feet checked against their nominal spots since the last motion
 
+    # the compiled path (planner_kernel.py) keeps this state in one vector while it runs
+    def as_vector(self) -> np.ndarray:
+        """The planner state as the float vector of :data:`chip_vla.runtime.control.planner_kernel.STATE`."""
+        return np.concatenate([self.feet_w.ravel(), self.feet_yaw, self.path_xy,
+                               [self.path_yaw, self.height], self.com_int,
+                               [self.swing, self.swing_t], self.swing_from,
+                               [self.swing_from_yaw, self.next_swing, float(self.last_moving), float(self._settled)]])
+
+    def load_vector(self, S: np.ndarray) -> None:
+        """Set the attributes from a state vector (the inverse of :meth:`as_vector`)."""
+        self.feet_w = S[0:6].reshape(2, 3).copy()
+        self.feet_yaw = S[6:8].copy()
+        self.path_xy = S[8:10].copy()
+        self.path_yaw, self.height = float(S[10]), float(S[11])
+        self.com_int = S[12:14].copy()
+        self.swing, self.swing_t = int(S[14]), float(S[15])
+        self.swing_from = S[16:19].copy()
+        self.swing_from_yaw, self.next_swing = float(S[19]), int(S[20])
+        self.last_moving, self._settled = bool(S[21]), bool(S[22])
+
     def _nominal_foot(self, k: int, xy: np.ndarray, yaw: float) -> np.ndarray:
         side = 1.0 if k == 0 else -1.0
         off = yaw_matrix(yaw) @ np.array([0.0, side * self.cfg.stance_half_width, 0.0])
