@@ -15,6 +15,7 @@ import argparse
 import sys
 
 from chip_vla.app.policy_args import add_policy_arguments, policy_spec_from_args
+from chip_vla.runtime.executor import add_executor_arguments
 
 HELP = "evaluate a policy (scripted expert or checkpoint) on a task: seeded trials, eval_info.json, plots, videos"
 
@@ -23,17 +24,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", required=True, help="task id (a file tasks/<id>.toml)")
     p.add_argument("--trials", type=int, default=20, help="number of episodes; trial i uses seed + i")
     p.add_argument("--seed", type=int, default=0, help="seed of the first trial")
-    p.add_argument("--workers", type=int, default=1, help="parallel worker processes (one sim each)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="parallel workers, one sim each (with --executor ray and no --ray-address: the CPUs of the "
+                        "one-machine cluster)")
     p.add_argument("--out", required=True, help="output directory (eval_info.json, eval_summary.png, videos/)")
     p.add_argument("--video", action="store_true", help="one mp4 per trial (scene view + both head cameras)")
     p.add_argument("--rrd", action="store_true", help="one rerun recording per trial (targets, 1/k, contact forces)")
     p.add_argument("--time-limit", type=float, default=None, help="override the task's time limit [s]")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     add_policy_arguments(p)
+    add_executor_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     from chip_vla.model.errors import ModelError
+    from chip_vla.runtime.executor import ExecutorError, ExecutorSpec
     from chip_vla.runtime.rollout import RolloutError
     from chip_vla.tasks import TaskError, load_task
     from chip_vla.tasks.evaluate import run_eval
@@ -44,9 +49,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         task = load_task(args.task)
         policy = policy_spec_from_args(args)
+        executor = ExecutorSpec(kind=args.executor, workers=args.workers, ray_address=args.ray_address)
         info = run_eval(task, policy, trials=args.trials, seed=args.seed, workers=args.workers, out_dir=args.out,
-                        video=args.video, progress=not args.no_progress, time_limit_s=args.time_limit, rrd=args.rrd)
-    except (TaskError, ValueError, RolloutError, ModelError) as e:  # all raised before the first trial
+                        video=args.video, progress=not args.no_progress, time_limit_s=args.time_limit, rrd=args.rrd,
+                        executor=executor)
+    except (TaskError, ValueError, RolloutError, ModelError, ExecutorError) as e:  # all raised before the first trial
         print(f"chip-vla eval: {e}", file=sys.stderr)
         return 2
     a = info.aggregated
@@ -54,5 +61,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"{info.task} / {info.policy}: {a.pc_success:.1f} % success ({a.n_success}/{a.n_episodes}, Wilson 95 % "
           f"[{lo:.1f}, {hi:.1f}] %), mean time to success "
           f"{'-' if a.mean_success_time_s is None else f'{a.mean_success_time_s:.1f} s'}, failures {a.failure_modes}, "
-          f"assists {info.assists}; wrote {args.out}/eval_info.json")
+          f"assists {info.assists}, executor {args.executor} (retries {info.execution['retries']}, worker_lost "
+          f"{info.execution['worker_lost']}); wrote {args.out}/eval_info.json")
     return 0

@@ -244,6 +244,8 @@ def _map(cfgs: list[TrialConfig], workers: int, progress: bool,
          executor: ExecutorSpec | None = None) -> tuple[list[EpisodeResult], dict]:
     """Run the trials (in this process when one local worker suffices); returns them and the execution record."""
     spec = executor or ExecutorSpec(kind="local", workers=workers)
+    in_process = spec.kind == "local" and (spec.workers <= 1 or len(cfgs) <= 1)
+    ex = None if in_process else spec.make()  # before the bar: a cluster that is not there is one clean error
     bar = None
     if progress:
         from tqdm import tqdm
@@ -252,14 +254,13 @@ def _map(cfgs: list[TrialConfig], workers: int, progress: bool,
     out: list[EpisodeResult] = []
     execution = {"executor": spec.kind, "workers": spec.workers, "ray_address": spec.ray_address,
                  "retries": 0, "attempts": {}, "worker_lost": []}
-    if spec.kind == "local" and (spec.workers <= 1 or len(cfgs) <= 1):
+    if ex is None:
         for c in cfgs:
             out.append(_trial_safe(c))
             if bar is not None:
                 bar.update(1)
     else:
         os.environ["CHIP_VLA_EVAL_WORKERS"] = str(workers)
-        ex = spec.make()
         try:
             for o in run_all(ex, _trial_safe, ((c.episode_ix, c) for c in cfgs)):
                 c = cfgs[o.key]
