@@ -22,7 +22,7 @@ MOVED: dict[str, str] = {
     "chip_vla.runtime.motor_limits": "chip_vla.runtime.control.motor_limits",
     "chip_vla.runtime.learned_controller": "chip_vla.runtime.control.learned_controller",
     "chip_vla.runtime.sonic_layout": "chip_vla.runtime.control.sonic_layout",
-    "chip_vla.runtime.g1": "chip_vla.runtime.sim.g1",
+    "chip_vla.runtime.sim.g1": "chip_vla.runtime.g1",  # moved there and back during the 0.2 layering
     "chip_vla.runtime.render": "chip_vla.runtime.sim.render",
     "chip_vla.runtime.loop": "chip_vla.runtime.sim.loop",
     "chip_vla.runtime.robot_dds": "chip_vla.runtime.robot.robot_dds",

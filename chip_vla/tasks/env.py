@@ -13,7 +13,7 @@ the hand presses it with more than 1 N). With ``render=True`` the stereo pair is
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -22,7 +22,8 @@ from chip_vla import layout
 from chip_vla.constants import FPS
 from chip_vla.runtime.control.controller import ControllerConfig, ImpedanceConfig
 from chip_vla.runtime.control.types import CommandError, ControlInput, blend
-from chip_vla.runtime.sim.g1 import G1ModelConfig, build_model
+from chip_vla.runtime.g1 import G1ModelConfig, build_model
+from chip_vla.runtime.observation import Observation
 from chip_vla.runtime.sim.loop import SimControlLoop
 from chip_vla.runtime.sim.physics import BaseAssistConfig, SimulationError
 from chip_vla.tasks import props
@@ -34,14 +35,6 @@ from chip_vla.tasks.scenes import TaskScene
 from chip_vla.tasks.spec import TaskSpec
 from chip_vla.tasks.success import TaskState, Verdict
 from chip_vla.tasks.visibility import classify_cells
-
-
-@dataclass
-class Observation:
-    state: np.ndarray  # (58,)
-    time_s: float
-    instruction: str
-    images: dict[str, np.ndarray] = field(default_factory=dict)  # camera -> (H, W, 3) uint8
 
 
 @dataclass

@@ -25,6 +25,7 @@ import numpy as np
 from chip_vla.constants import FPS
 from chip_vla.rotations import matrix_to_rot6d
 from chip_vla.runtime.control.types import ControlInput, blend
+from chip_vla.runtime.observation import Observation
 from chip_vla.runtime.robot.cameras import CameraError, FrameSource
 
 
@@ -83,9 +84,7 @@ class RobotSession:
     def grasp_state(self) -> np.ndarray:
         return (self._closure > 0.5).astype(float)
 
-    def observation(self):
-        from chip_vla.tasks.env import Observation
-
+    def observation(self) -> Observation:
         st = self.loop.controller.state  # updated from the newest proprio by the controller's last step/reset
         R0, p0 = st.root_rot_w, st.root_pos_w
         poses = []
