@@ -67,7 +67,7 @@ def _g1():
     global _G1
     if _G1 is None:
         import chip_vla  # noqa: F401 - MUJOCO_GL before mujoco
-        from chip_vla.runtime.sim.g1 import build_model
+        from chip_vla.runtime.g1 import build_model
 
         _G1 = build_model()
     return _G1
@@ -285,7 +285,7 @@ def main(argv=None) -> int:
     jobs.sort(key=lambda j: -cost[j[0]](j[1]))
 
     import chip_vla  # noqa: F401
-    from chip_vla.runtime.sim.g1 import G1ModelConfig, build_model
+    from chip_vla.runtime.g1 import G1ModelConfig, build_model
 
     print(f"bench/controller.py {'--quick' if quick else '(full)'}: {len(jobs)} jobs on {args.workers} workers "
           f"({len(entries) * len(hands)} Hooke pushes, {n_seeds} tracking seeds x {track_s:g} s per 1/k, "

@@ -122,7 +122,7 @@ def dds_bench(seconds: float, trials: int, controller: bool = False) -> dict:
     assert proc.stdout.readline().strip() == "ready"
     g1 = None
     if controller:  # build the model before the publisher starts (compiling it holds the GIL for seconds)
-        from chip_vla.runtime.sim.g1 import build_model
+        from chip_vla.runtime.g1 import build_model
 
         g1 = build_model()
     robot = DDSRobot(RobotConfig(domain_id=domain)).start()

@@ -19,7 +19,7 @@ POINTS: tuple[str, ...] = ("head", "left_wrist", "right_wrist")
 
 HANDS: tuple[str, ...] = ("left", "right")
 
-# G1 actuator order (29), as in the model built by chip_vla.runtime.sim.g1 and Unitree's motor order.
+# G1 actuator order (29), as in the model built by chip_vla.runtime.g1 and Unitree's motor order.
 JOINT_NAMES: tuple[str, ...] = (
     "left_hip_pitch_joint",
     "left_hip_roll_joint",

@@ -10,7 +10,7 @@ import pytest
 
 from chip_vla.runtime.control.controller import ModelBasedController
 from chip_vla.runtime.control.types import BaseCommand, ControlInput
-from chip_vla.runtime.sim.g1 import build_model
+from chip_vla.runtime.g1 import build_model
 from chip_vla.runtime.sim.multi import (
     MultiControlLoop,
     MultiG1Sim,

@@ -9,7 +9,7 @@ import pytest
 
 from chip_vla.runtime import experiments as ex
 from chip_vla.runtime.control.types import CommandError, ControlInput
-from chip_vla.runtime.sim.g1 import build_model
+from chip_vla.runtime.g1 import build_model
 from chip_vla.runtime.sim.physics import SimulationError
 
 

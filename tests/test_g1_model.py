@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from chip_vla.layout import JOINT_NAMES
-from chip_vla.runtime.sim.g1 import G1ModelError, StereoCameraConfig, build_model, keyframe_qpos, mjlab_g1
+from chip_vla.runtime.g1 import G1ModelError, StereoCameraConfig, build_model, keyframe_qpos, mjlab_g1
 
 
 @pytest.fixture(scope="module")

@@ -76,7 +76,7 @@ def test_policy_size_other_than_stored_goes_through_the_stored_size(recorded: Pa
 
 def test_the_old_paths_differ(recorded: Path) -> None:
     """The check can fail: a direct render at the stored size (the pre-fix recording) is not the eval frame."""
-    from chip_vla.runtime.sim.g1 import G1ModelConfig, StereoCameraConfig
+    from chip_vla.runtime.g1 import G1ModelConfig, StereoCameraConfig
     from chip_vla.tasks import load_task
     from chip_vla.tasks.env import TaskEnv
 

@@ -220,7 +220,7 @@ def test_run_time_failure_latches_damping(tmp_path):
 
 def test_default_pose_policy_holds_in_the_sim(tmp_path):
     """A zero-action policy (= SONIC's default pose under PD) runs in SimControlLoop at 50 Hz without faults."""
-    from chip_vla.runtime.sim.g1 import build_model
+    from chip_vla.runtime.g1 import build_model
     from chip_vla.runtime.sim.loop import SimControlLoop
     from chip_vla.runtime.sim.physics import BaseAssistConfig
 

@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from chip_vla.runtime.sim.g1 import G1ModelConfig, StereoCameraConfig, build_model
+from chip_vla.runtime.g1 import G1ModelConfig, StereoCameraConfig, build_model
 from chip_vla.runtime.sim.render import Mp4Writer, RenderError, StereoRenderer, compose_frame
 
 

@@ -30,7 +30,7 @@ def wait_until(pred, timeout_s: float, what: str) -> None:
 
 @pytest.fixture(scope="module")
 def g1():
-    from chip_vla.runtime.sim.g1 import build_model
+    from chip_vla.runtime.g1 import build_model
 
     return build_model()
 

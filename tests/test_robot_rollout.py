@@ -22,7 +22,7 @@ def test_runner_drives_the_loopback_robot_asynchronously(pipeline):
     from chip_vla.runtime.robot.sim_robot import SimRobotConfig, start_sim_robot
     from chip_vla.runtime.robot.watchdog import WatchdogConfig
     from chip_vla.runtime.rollout import RunnerConfig, make_runner
-    from chip_vla.runtime.sim.g1 import build_model
+    from chip_vla.runtime.g1 import build_model
     from chip_vla.tasks import load_task
 
     g1 = build_model()

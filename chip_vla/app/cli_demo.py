@@ -113,7 +113,7 @@ def _hand_sweep(hand_name: str, cfg: DemoConfig, model_config, seg_path: str | N
     """Run one hand's sweep in this process; returns points, time series, samples, video info."""
     import chip_vla  # noqa: F401 - sets MUJOCO_GL before mujoco loads
     from chip_vla.runtime import experiments as ex
-    from chip_vla.runtime.sim.g1 import build_model
+    from chip_vla.runtime.g1 import build_model
     from chip_vla.runtime.sim.loop import SimControlLoop
     from chip_vla.runtime.sim.physics import BaseAssistConfig
 
@@ -374,7 +374,7 @@ def run_compliance_demo(out_dir: str | Path = "outputs/demo", config: DemoConfig
                         model_config=None, progress: bool = True) -> dict:
     """Run the compliance demo and write its outputs to ``out_dir``; returns the summary dict.
 
-    model_config: a :class:`~chip_vla.runtime.sim.g1.G1ModelConfig` (default: the default G1).
+    model_config: a :class:`~chip_vla.runtime.g1.G1ModelConfig` (default: the default G1).
     The returned dict is what ``results.json`` holds, plus ``outputs`` (paths).
     """
     import multiprocessing as mp

@@ -1,6 +1,6 @@
 """The fixed-base G1 upper body (waist + both arms) for CHIP's small-scale training.
 
-Built from :func:`chip_vla.runtime.sim.g1.build_spec` (mjlab's MJCF, armature, 3-point sites, motor
+Built from :func:`chip_vla.runtime.g1.build_spec` (mjlab's MJCF, armature, 3-point sites, motor
 channels ``tau = ctrl - kp q - kd qdot`` with ``kd`` integrated implicitly) with the floating base
 and the 12 leg joints removed: the pelvis is welded to the world at ``PELVIS_POS`` and the legs
 are rigid (straight). 17 actuated joints remain, in chip_vla's MuJoCo order (waist yaw/roll/pitch,
@@ -49,7 +49,7 @@ class UpperBody:
 @functools.cache
 def build_upper_body(physics_dt: float = PHYSICS_DT) -> UpperBody:
     """Compile the fixed-base upper body once per process (~5 s: mjlab import + mesh load)."""
-    from chip_vla.runtime.sim.g1 import G1ModelConfig, build_spec
+    from chip_vla.runtime.g1 import G1ModelConfig, build_spec
 
     spec = build_spec(G1ModelConfig(timestep=physics_dt))
     spec.delete(spec.joint("floating_base_joint"))

@@ -19,7 +19,7 @@ from chip_vla.rotations import rotation_angle
 from chip_vla.runtime.control.kinematics import ARMS, JointLimits
 from chip_vla.runtime.control.locomotion import yaw_of
 from chip_vla.runtime.control.types import BaseCommand, ControlInput, ThreePoint
-from chip_vla.runtime.sim.g1 import G1Model, build_model
+from chip_vla.runtime.g1 import G1Model, build_model
 from chip_vla.runtime.sim.loop import SimControlLoop
 from chip_vla.runtime.sim.physics import BaseAssistConfig
 

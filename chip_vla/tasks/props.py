@@ -1,7 +1,7 @@
 """Props shared by the task scenes: a wiper, a writable board with ink, the hand links, frames.
 
 Every prop collides with the robot and the world (``contype=1, conaffinity=3``, see
-:mod:`chip_vla.runtime.sim.g1`). A graspable prop gets a weld equality to its hand's ``*_wrist_yaw_link``
+:mod:`chip_vla.runtime.g1`). A graspable prop gets a weld equality to its hand's ``*_wrist_yaw_link``
 (inactive until the grasp model makes it) and contact exclusions with that hand's links.
 """
 
@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
-from chip_vla.runtime.sim.g1 import WORLD_CONAFFINITY, WORLD_CONTYPE
+from chip_vla.runtime.g1 import WORLD_CONAFFINITY, WORLD_CONTYPE
 from chip_vla.tasks.ink import BOARD_RGBA, add_ink_geoms
 from chip_vla.tasks.spec import WiperSpec
 

@@ -1,6 +1,6 @@
 """Seeded task scenes: what each task adds to the G1 world, and where things are at reset.
 
-One class per task kind, each a :class:`chip_vla.runtime.sim.g1.Scene`: the constructor samples the
+One class per task kind, each a :class:`chip_vla.runtime.g1.Scene`: the constructor samples the
 layout from the task spec and the seed (same seed → same layout, masses, start pose), ``populate``
 adds the props, and the env asks it for the initial qpos, the graspables and the ink.
 
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from chip_vla.runtime.sim.g1 import G1Model, Scene, add_free_box, add_static_box
+from chip_vla.runtime.g1 import G1Model, Scene, add_free_box, add_static_box
 from chip_vla.tasks import props
 from chip_vla.tasks.grasp import Graspable
 from chip_vla.tasks.ink import InkBoard, sample_cells

@@ -59,14 +59,14 @@ class TaskEpisodeSource:
     def cameras(self):
         """The stereo pair's intrinsics/extrinsics for ``meta/chip_vla.json``."""
         from chip_vla.data.features import stereo_pair
-        from chip_vla.runtime.sim.g1 import StereoCameraConfig
+        from chip_vla.runtime.g1 import StereoCameraConfig
 
         c = StereoCameraConfig()
         h, w = self.image_size
         return stereo_pair(w, h, vfov_deg=c.fovy_deg, baseline_m=c.baseline_m, pitch_down_deg=c.pitch_down_deg)
 
     def __call__(self, spec: EpisodeSpec) -> Iterator[Frame]:
-        from chip_vla.runtime.sim.g1 import G1ModelConfig
+        from chip_vla.runtime.g1 import G1ModelConfig
         from chip_vla.runtime.sim.policy_pixels import policy_pixels, render_camera_config
         from chip_vla.tasks import load_task
         from chip_vla.tasks.env import TaskEnv

@@ -22,7 +22,7 @@ from chip_vla.teleop.errors import RecordTargetError
 def camera_infos(image_size: tuple[int, int]) -> tuple[CameraInfo, CameraInfo]:
     """The head pair's intrinsics/extrinsics at ``image_size`` (H, W), as ``chip-vla collect`` writes them."""
     from chip_vla.data.features import stereo_pair
-    from chip_vla.runtime.sim.g1 import StereoCameraConfig
+    from chip_vla.runtime.g1 import StereoCameraConfig
 
     c = StereoCameraConfig()
     h, w = image_size

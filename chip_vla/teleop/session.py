@@ -139,7 +139,7 @@ class TeleopSession:
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
         """Open the recording (refusing a folder that holds another dataset), build the sim, the stream."""
-        from chip_vla.runtime.sim.g1 import G1ModelConfig, StereoCameraConfig
+        from chip_vla.runtime.g1 import G1ModelConfig, StereoCameraConfig
         from chip_vla.tasks import load_task
         from chip_vla.tasks.env import TaskEnv
 

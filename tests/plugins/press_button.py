@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from chip_vla.runtime.sim.g1 import add_static_box
+from chip_vla.runtime.g1 import add_static_box
 from chip_vla.tasks.contacts import Contacts
 from chip_vla.tasks.expert_base import ScriptedExpert
 from chip_vla.tasks.kind import KindMonitor, TaskKind, register_kind

@@ -54,7 +54,7 @@ from chip_vla.runtime.control.kinematics import (
 )
 from chip_vla.runtime.control.locomotion import LowerBodyPlanner, PlannerOutput, yaw_of
 from chip_vla.runtime.control.types import ControlInput, MotorCommand, Proprio, ThreePoint
-from chip_vla.runtime.sim.g1 import G1Model
+from chip_vla.runtime.g1 import G1Model
 
 __all__ = ["ControllerConfig", "ControllerDiagnostics", "ImpedanceConfig", "LocalController", "ModelBasedController",
            "ReachEnvelope", "StepDiagnostics", "clamp_compliance"]

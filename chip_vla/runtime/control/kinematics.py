@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 
 from chip_vla.layout import JOINT_NAMES
-from chip_vla.runtime.sim.g1 import G1Model
+from chip_vla.runtime.g1 import G1Model
 
 LEGS = np.arange(0, 12)
 LEFT_LEG = np.arange(0, 6)

@@ -46,7 +46,7 @@ class MotorLimits:
 
     @classmethod
     def from_model(cls, g1) -> MotorLimits:
-        """From a compiled :class:`chip_vla.runtime.sim.g1.G1Model` (joint ranges and motor effort limits)."""
+        """From a compiled :class:`chip_vla.runtime.g1.G1Model` (joint ranges and motor effort limits)."""
         m = g1.model
         r = np.array([m.jnt_range[m.joint(j).id] for j in JOINT_NAMES], float)
         return cls(r[:, 0], r[:, 1], np.array([s.effort_limit for s in g1.motors], float))

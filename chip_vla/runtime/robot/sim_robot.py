@@ -31,7 +31,7 @@ import numpy as np
 from chip_vla.layout import NUM_JOINTS
 from chip_vla.runtime.control.types import MotorCommand
 from chip_vla.runtime.robot import dds_messages as dm
-from chip_vla.runtime.sim.g1 import G1Model
+from chip_vla.runtime.g1 import G1Model
 from chip_vla.runtime.sim.physics import BaseAssistConfig, G1Sim
 
 GRAVITY = 9.81
@@ -240,7 +240,7 @@ def start_sim_robot(config: SimRobotConfig | None = None, g1: G1Model | None = N
                     duration_s: float | None = None) -> SimRobotHandle:
     """Build (unless given) the G1 model and run the loopback robot in a daemon thread."""
     if g1 is None:
-        from chip_vla.runtime.sim.g1 import build_model
+        from chip_vla.runtime.g1 import build_model
 
         g1 = build_model()
     robot = SimRobot(g1, config)

@@ -8,7 +8,7 @@ import numpy as np
 
 from chip_vla.runtime.control.controller import ControllerConfig, LocalController, ModelBasedController
 from chip_vla.runtime.control.types import BaseCommand, ControlInput, MotorCommand
-from chip_vla.runtime.sim.g1 import G1Model
+from chip_vla.runtime.g1 import G1Model
 from chip_vla.runtime.sim.physics import BaseAssistConfig, G1Sim
 
 

@@ -1,11 +1,11 @@
-"""Several simulated G1s in one MuJoCo scene: the G1 of :mod:`chip_vla.runtime.sim.g1` attached once per robot
+"""Several simulated G1s in one MuJoCo scene: the G1 of :mod:`chip_vla.runtime.g1` attached once per robot
 with a name prefix (``r0_``, ``r1_``, ...), one controller each, stepping together.
 
-Each robot is built by :func:`~chip_vla.runtime.sim.g1.build_spec` (motors, 3-point sites, cameras, base-assist
+Each robot is built by :func:`~chip_vla.runtime.g1.build_spec` (motors, 3-point sites, cameras, base-assist
 weld), stripped of the world parts (floor, lights, scene camera) and attached to one world spec through
 ``MjSpec.attach(prefix=...)``, so every body, joint, site, actuator, camera and equality of robot ``i`` is
 named ``r{i}_<name>`` and nothing clashes. The controllers keep working on the single-robot model
-(:class:`~chip_vla.runtime.sim.g1.G1Model`): :class:`MultiG1Sim` hands each one its robot's proprioception and
+(:class:`~chip_vla.runtime.g1.G1Model`): :class:`MultiG1Sim` hands each one its robot's proprioception and
 applies its motor command to that robot's 29 actuators only.
 
 Collision filtering is the single-robot one (robot ``contype=2, conaffinity=1``; world/props ``1, 3``): the
@@ -24,7 +24,7 @@ import numpy as np
 from chip_vla.layout import JOINT_NAMES, POINTS
 from chip_vla.runtime.control.controller import LocalController
 from chip_vla.runtime.control.types import MotorCommand, Proprio
-from chip_vla.runtime.sim.g1 import (
+from chip_vla.runtime.g1 import (
     ASSIST_ANCHOR,
     ASSIST_WELD,
     ROOT_BODY,

@@ -19,7 +19,7 @@ from chip_vla.layout import POINTS
 from chip_vla.rotations import matrix_to_rot6d
 from chip_vla.runtime.control.types import MotorCommand, Proprio
 from chip_vla.runtime.errors import ChipRuntimeError
-from chip_vla.runtime.sim.g1 import ASSIST_ANCHOR, ASSIST_WELD, G1Model
+from chip_vla.runtime.g1 import ASSIST_ANCHOR, ASSIST_WELD, G1Model
 
 AssistMode = Literal["off", "walk", "hold"]
 

@@ -2,7 +2,7 @@
 
 Recording (``chip_vla.tasks.sim_source.TaskEpisodeSource``) and evaluation
 (``chip_vla.runtime.rollout.PolicyRunner``) both render the pair at :data:`RENDER_SIZE` (the
-:class:`~chip_vla.runtime.sim.g1.StereoCameraConfig` default) and call :func:`policy_pixels`:
+:class:`~chip_vla.runtime.g1.StereoCameraConfig` default) and call :func:`policy_pixels`:
 
 * recording: render (128 px) → :func:`policy_pixels` to the dataset's stored size → lossless video;
   training then resizes stored → the policy's ``image_size`` in the frame cache
@@ -24,7 +24,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from chip_vla.data.video import resize_rgb
-from chip_vla.runtime.sim.g1 import StereoCameraConfig
+from chip_vla.runtime.g1 import StereoCameraConfig
 
 RENDER_SIZE: tuple[int, int] = (StereoCameraConfig().height, StereoCameraConfig().width)  # (H, W) [px]
 RESAMPLING = "area"  # cv2.INTER_AREA when shrinking (linear when enlarging), chip_vla.data.video.resize_rgb

@@ -4,7 +4,7 @@
 ``MjrContext`` and one ``MjvScene``; make one per process (a GL context must not cross a
 ``fork``) and reuse it. Each call renders into the model's offscreen buffer through a viewport of
 the requested size, so the stereo pair (``left``/``right`` at the
-:class:`~chip_vla.runtime.sim.g1.StereoCameraConfig` resolution) and the larger ``scene`` view share
+:class:`~chip_vla.runtime.g1.StereoCameraConfig` resolution) and the larger ``scene`` view share
 the context. The pair is built from one ``mjv_updateScene`` (the geometry is the same for both
 eyes; only the camera moves).
 
@@ -27,7 +27,7 @@ import mujoco
 import numpy as np
 
 from chip_vla.runtime.errors import ChipRuntimeError
-from chip_vla.runtime.sim.g1 import G1Model
+from chip_vla.runtime.g1 import G1Model
 
 STEREO_CAMERAS = ("left", "right")
 SCENE_CAMERA = "scene"
@@ -110,7 +110,7 @@ class StereoRenderer:
         if missing:
             names = [model.camera(k).name for k in range(model.ncam)]
             raise RenderError(f"model has no camera(s) {missing}; cameras are: {names} (build it with "
-                              f"chip_vla.runtime.sim.g1.build_model)")
+                              f"chip_vla.runtime.g1.build_model)")
         cls = _gl_context_class()
         try:
             self._gl = cls(self._buf_hw[1], self._buf_hw[0])
