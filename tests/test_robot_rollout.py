@@ -16,13 +16,13 @@ DOMAIN = 150 + (os.getpid() % 40)  # DDS domains DOMAIN and DOMAIN + 40 (<= 229;
 def test_runner_drives_the_loopback_robot_asynchronously(pipeline):
     from chip_vla.runtime.control.controller import ModelBasedController
     from chip_vla.runtime.control.motor_limits import MotorLimits
+    from chip_vla.runtime.g1 import build_model
     from chip_vla.runtime.robot.cameras import FakeFrameSource
     from chip_vla.runtime.robot.robot_dds import DDSRobot, RobotConfig
     from chip_vla.runtime.robot.robot_rollout import RobotSession, run_robot_rollout
     from chip_vla.runtime.robot.sim_robot import SimRobotConfig, start_sim_robot
     from chip_vla.runtime.robot.watchdog import WatchdogConfig
     from chip_vla.runtime.rollout import RunnerConfig, make_runner
-    from chip_vla.runtime.g1 import build_model
     from chip_vla.tasks import load_task
 
     g1 = build_model()

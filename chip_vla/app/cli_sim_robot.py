@@ -26,8 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from chip_vla.runtime.robot.sim_robot import SimRobot, SimRobotConfig
     from chip_vla.runtime.g1 import build_model
+    from chip_vla.runtime.robot.sim_robot import SimRobot, SimRobotConfig
 
     cfg = SimRobotConfig(domain_id=args.domain, interface=None if args.interface == "auto" else args.interface,
                          assist=args.assist, realtime=not args.no_realtime, mode_machine=args.mode_machine)

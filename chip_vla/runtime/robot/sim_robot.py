@@ -30,8 +30,8 @@ import numpy as np
 
 from chip_vla.layout import NUM_JOINTS
 from chip_vla.runtime.control.types import MotorCommand
-from chip_vla.runtime.robot import dds_messages as dm
 from chip_vla.runtime.g1 import G1Model
+from chip_vla.runtime.robot import dds_messages as dm
 from chip_vla.runtime.sim.physics import BaseAssistConfig, G1Sim
 
 GRAVITY = 9.81
