@@ -4,9 +4,11 @@ Plugged into ``mjlab.tasks.tracking`` (a BeyondMimic re-implementation) by
 :func:`chip_tracking_env_cfg`:
 
 * event ``chip_perturbation`` (``mode="step"``, :class:`chip_perturbation`): per-env, per-wrist
-  trapezoid forces (0-40 N, 1-3 s, random direction; :mod:`chip_vla.chip.perturbation`'s schedule in
-  torch) at the 3-point wrist points (``*_wrist_yaw_link`` + (0.18, -+0.025, 0)), compliance 1/k per
-  hand resampled at each perturbation start, stiff/compliant modes over-sampled;
+  trapezoid forces (1-3 s, random direction; :mod:`chip_vla.chip.perturbation`'s schedule in torch;
+  peaks from a drawn displacement, ``(1/k) F <= 0.15 m`` and ``F <= 20 N``, or the paper's U(0, 40) N
+  with ``paper_forces``) as pure forces at the 3-point wrist points (``*_wrist_yaw_link`` +
+  (0.18, -+0.025, 0); the torque is taken about the body's COM, where MuJoCo applies
+  ``xfrc_applied``), compliance 1/k per hand resampled at each perturbation start;
 * actor observations: the **hindsight** 3-point goal (:func:`chip_hindsight_3point_b`: head and wrist
   positions of the reference in the reference anchor frame, wrists shifted by ``-(1/k) R^T f``; the
   three orientations as rotation-matrix columns like mjlab's own terms), the compliance command x 10,
@@ -56,6 +58,8 @@ class chip_perturbation:
         self.body_ids = self.asset.find_bodies(WRIST_BODIES, preserve_order=True)[0]
         self.E, self.dev, self.dt = env.num_envs, env.device, env.step_dt
         self.max_force = float(p.get("max_force_n", 40.0))
+        d = p.get("max_displacement_m")  # None: the paper's uncapped U(0, max_force_n)
+        self.max_disp = None if d is None else float(d)
         self.duration_s = tuple(p.get("duration_s", (1.0, 3.0)))
         self.rest_s = tuple(p.get("rest_s", (0.0, 2.0)))
         self.ramp = float(p.get("ramp_fraction", 0.25))
@@ -97,13 +101,19 @@ class chip_perturbation:
         start = ~self.active & (self.rest <= 0)
         n = int(start.sum())
         if n:
-            self.peak[start] = self._u(n, 0.0, self.max_force)
+            self.compliance[start] = self._compliance(n)
+            f_free = self._u(n, 0.0, self.max_force)
+            if self.max_disp is None:  # the paper's U(0, 40) N
+                self.peak[start] = f_free
+            else:  # a drawn displacement: (1/k) F <= d_max (chip_vla.chip.perturbation, "displacement")
+                c = self.compliance[start]
+                f_cap = self._u(n, 0.0, self.max_disp) / c.clamp_min(1e-12)
+                self.peak[start] = torch.where(c > 0, torch.clamp(f_cap, max=self.max_force), f_free)
             d = torch.randn(n, 3, device=self.dev)
             self.direction[start] = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-9)
             self.duration[start] = self._u(n, *self.duration_s)
             self.elapsed[start] = 0.0
             self.active |= start
-            self.compliance[start] = self._compliance(n)
         phase = self.elapsed / self.duration
         trap = torch.clamp(torch.minimum(phase, 1 - phase) / self.ramp, 0, 1) * self.active
         self.force_w = (self.peak * trap)[..., None] * self.direction  # (E, 2, 3)
@@ -112,10 +122,18 @@ class chip_perturbation:
         if done.any():
             self.active &= ~done
             self.rest[done] = self._u(int(done.sum()), *self.rest_s)
-        q = self.asset.data.body_link_quat_w[:, self.body_ids]  # (E, 2, 4)
-        lever = quat_apply(q, self.offsets.expand(self.E, 2, 3))  # body point offset in world axes
-        torque = torch.cross(lever, self.force_w, dim=-1)
-        self.asset.write_external_wrench_to_sim(self.force_w, torque, body_ids=self.body_ids)
+        self.asset.write_external_wrench_to_sim(self.force_w, self.torque_about_com(), body_ids=self.body_ids)
+
+    def torque_about_com(self) -> torch.Tensor:
+        """(E, 2, 3) torque making ``force_w`` a pure force at the wrist 3-point points.
+
+        MuJoCo applies ``xfrc_applied`` at the body's centre of mass, so the lever arm runs from the COM
+        (``body_com_pos_w``) to the point ``link origin + R offset``, not from the link frame origin.
+        """
+        data = self.asset.data
+        q = data.body_link_quat_w[:, self.body_ids]  # (E, 2, 4)
+        point = data.body_link_pos_w[:, self.body_ids] + quat_apply(q, self.offsets.expand(self.E, 2, 3))
+        return torch.cross(point - data.body_com_pos_w[:, self.body_ids], self.force_w, dim=-1)
 
 
 def _chip(env, event_name: str) -> chip_perturbation:
@@ -169,9 +187,10 @@ def lower_body_reference(env, command_name: str) -> torch.Tensor:
 
 
 def chip_tracking_env_cfg(motion_file: str, num_envs: int = 4096, use_compliance: bool = True,
-                          perturb: bool = True, play: bool = False):
+                          perturb: bool = True, play: bool = False, paper_forces: bool = False):
     """mjlab's G1 flat tracking config with CHIP's terms (``use_compliance=False``: FALCON-style;
-    ``perturb=False``: the no-perturbation baseline)."""
+    ``perturb=False``: the no-perturbation baseline). ``paper_forces``: the paper's U(0, 40) N peaks;
+    otherwise peaks from a drawn displacement (1/k) F <= 0.15 m, at most 20 N (SONIC's default)."""
     from mjlab.managers.event_manager import EventTermCfg
     from mjlab.managers.observation_manager import ObservationTermCfg
     from mjlab.managers.scene_entity_config import SceneEntityCfg
@@ -183,7 +202,8 @@ def chip_tracking_env_cfg(motion_file: str, num_envs: int = 4096, use_compliance
     ev = "chip_perturbation"
     if perturb:
         cfg.events[ev] = EventTermCfg(func=chip_perturbation, mode="step", params={
-            "asset_cfg": SceneEntityCfg("robot"), "max_force_n": 40.0, "duration_s": (1.0, 3.0), "rest_s": (0.0, 2.0),
+            "asset_cfg": SceneEntityCfg("robot"), "max_force_n": 40.0 if paper_forces else 20.0,
+            "max_displacement_m": None if paper_forces else 0.15, "duration_s": (1.0, 3.0), "rest_s": (0.0, 2.0),
             "max_compliance": 0.05, "use_compliance": use_compliance})
     actor = cfg.observations["actor"].terms
     actor.pop("command")
@@ -281,15 +301,19 @@ def register() -> None:
                         rl_cfg=unitree_g1_tracking_ppo_runner_cfg(), runner_cls=MotionTrackingOnPolicyRunner)
 
 
-def train_on_gpu(motion_file: str, num_envs: int = 4096, mode: str = "chip", max_iterations: int | None = None) -> None:
-    """mjlab's rsl_rl training of the CHIP task (``mode``: chip | falcon | noperturb), via mjlab's launcher."""
+def train_on_gpu(motion_file: str, num_envs: int = 4096, mode: str = "chip", max_iterations: int | None = None,
+                 paper_forces: bool = False) -> None:
+    """mjlab's rsl_rl training of the CHIP task (``mode``: chip | falcon | noperturb), via mjlab's launcher.
+
+    ``paper_forces``: the paper's U(0, 40) N peaks instead of the displacement-capped 20 N schedule."""
     from mjlab.scripts.train import TrainConfig, launch_training
     from mjlab.tasks.tracking.config.g1.rl_cfg import unitree_g1_tracking_ppo_runner_cfg
 
     if mode not in ("chip", "falcon", "noperturb"):
         raise ValueError(f"unknown mode {mode!r}; modes are: chip, falcon, noperturb")
     register()
-    env_cfg = chip_tracking_env_cfg(motion_file, num_envs, use_compliance=mode == "chip", perturb=mode != "noperturb")
+    env_cfg = chip_tracking_env_cfg(motion_file, num_envs, use_compliance=mode == "chip", perturb=mode != "noperturb",
+                                    paper_forces=paper_forces)
     agent = unitree_g1_tracking_ppo_runner_cfg()
     agent.experiment_name = f"g1_chip_{mode}"
     if max_iterations is not None:
@@ -309,11 +333,12 @@ if __name__ == "__main__":
     ap.add_argument("--motion-file", help="train: mjlab motion .npz")
     ap.add_argument("--mode", default="chip", help="train: chip | falcon | noperturb")
     ap.add_argument("--max-iterations", type=int)
+    ap.add_argument("--paper-forces", action="store_true", help="train: the paper's U(0, 40) N (no displacement cap)")
     a = ap.parse_args()
     if a.command == "train":
         if not a.motion_file:
             ap.error("train needs --motion-file")
-        train_on_gpu(a.motion_file, a.num_envs, a.mode, a.max_iterations)
+        train_on_gpu(a.motion_file, a.num_envs, a.mode, a.max_iterations, a.paper_forces)
     else:
         Path(a.workdir).mkdir(parents=True, exist_ok=True)
         torch.set_num_threads(1)
