@@ -32,7 +32,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None)
     p.add_argument("--num-workers", type=int, default=None, help="DataLoader worker processes")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads per process (0: one per core)")
-    p.add_argument("--cache-dir", type=Path, default=None, help="decoded-frame cache for the dataset reader")
+    p.add_argument("--cache-dir", type=Path, default=None,
+                   help="where the decoded-frame and frozen-encoder feature caches live (default $CHIP_VLA_CACHE)")
+    p.add_argument("--rebuild-cache", action="store_true",
+                   help="recompute the feature cache when it was made with another encoder / image size / "
+                        "augmentation (it is refused otherwise)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
 
 
@@ -65,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         run_cfg = build_run_config(args)
-        data = load_training_data(args.dataset, run_cfg.model, run_cfg.train, cache_dir=args.cache_dir)
+        data = load_training_data(args.dataset, run_cfg.model, run_cfg.train, cache_dir=args.cache_dir,
+                                  rebuild_cache=getattr(args, "rebuild_cache", False), progress=not args.no_progress)
         result = finetune(args.out, data, run_cfg, resume=args.resume, progress=not args.no_progress)
     except ModelError as e:
         print(f"chip-vla finetune: error: {e}", file=sys.stderr)

@@ -11,6 +11,7 @@ This is the contract ``chip_vla.model`` trains on. A sample is one frame ``t`` o
 | ``BATCH_INSTRUCTION`` | str |
 | ``BATCH_TASK_INDEX`` | int, index into ``ChunkDataset.instructions`` |
 | ``BATCH_EMBODIMENT`` | int, ``embodiment_id`` (0 for the G1) |
+| ``BATCH_STATE_HISTORY`` | float32 tensor (n_hist, 58), the states ``state_history`` frames back, clamped to the episode's first frame (only with ``state_history``) |
 
 Values are **not** normalised; ``ChunkDataset.stats`` (:class:`~chip_vla.data.stats.DatasetStats`)
 holds the ranges, computed over all episodes of all roots (train and val alike, so both splits
@@ -71,11 +72,14 @@ class ChunkDataset(torch.utils.data.Dataset):
     image_size: training resolution (square) [px]. val_fraction / seed: the episode split.
     cache_dir: where decoded frames are cached (default ``$CHIP_VLA_CACHE`` or ~/.cache/chip_vla).
     stats_mode: "quantile" (q01/q99) or "minmax" ranges for normalisation.
+    fps: the policy's control rate [Hz]; a dataset recorded at another rate is refused (a chunk of H
+        actions would span another time). None accepts any rate (all roots must still agree).
     """
 
     def __init__(self, roots: Path | str | Sequence[Path | str], split: Split = "train", chunk: int = C.CHUNK,
                  image_size: int = 96, val_fraction: float = 0.1, seed: int = 0, cache_dir: Path | None = None,
-                 stats_mode: Mode = "quantile", embodiment_id: int = 0) -> None:
+                 stats_mode: Mode = "quantile", embodiment_id: int = 0, fps: int | None = C.FPS,
+                 state_history: Sequence[int] = ()) -> None:
         if split not in ("train", "val", "all"):
             raise ValueError(f"split must be 'train', 'val' or 'all', got {split!r}")
         if chunk < 1 or image_size < 1:
@@ -85,6 +89,11 @@ class ChunkDataset(torch.utils.data.Dataset):
             raise ValueError("roots is empty")
         self.chunk = chunk
         self.image_size = image_size
+        self.state_history = tuple(int(k) for k in state_history)
+        if any(k <= 0 for k in self.state_history):
+            raise ValueError(f"state_history={self.state_history} must be positive frame offsets")
+        self.with_images = True  # a feature-cache view turns the image read off
+        self.stored_size: tuple[int, int] | None = None  # (H, W) of the first root's stored frames
         self.embodiment_id = embodiment_id
         self.split = split
         self.fps: int | None = None
@@ -96,8 +105,13 @@ class ChunkDataset(torch.utils.data.Dataset):
         for root in root_list:
             reader = open_dataset(root)
             reader.check_chip_schema()
+            if fps is not None and reader.fps != fps:
+                raise FpsMismatchError(reader.info_path, "fps", f"is {reader.fps} but the policy runs at {fps} Hz",
+                                       f"a dataset at {fps} fps (chip-vla ingest resamples to {C.FPS} Hz unless "
+                                       "--keep-fps)")
             if self.fps is None:
                 self.fps = reader.fps
+                self.stored_size = reader.image_size(C.OBS_IMAGE_LEFT)
             elif reader.fps != self.fps:
                 raise FpsMismatchError(reader.info_path, "fps", f"is {reader.fps}",
                                        f"{self.fps} like the first root ({root_list[0]})")
@@ -126,9 +140,11 @@ class ChunkDataset(torch.utils.data.Dataset):
         self.stats: DatasetStats = compute_stats(self._state, self._action, stats_mode, num_episodes=len(ep_entries))
         # per-row episode end (exclusive) and the rows of this split
         self._ep_end = np.empty(row, dtype=np.int64)
+        self._ep_start = np.empty(row, dtype=np.int64)
         rows = []
         for e in ep_entries:
             self._ep_end[e.start:e.start + e.length] = e.start + e.length
+            self._ep_start[e.start:e.start + e.length] = e.start
             if split == "all" or e.split == split:
                 rows.append(np.arange(e.start, e.start + e.length))
         self._rows = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
@@ -158,8 +174,7 @@ class ChunkDataset(torch.utils.data.Dataset):
         idx = np.arange(g, g + self.chunk)
         pad = idx >= end
         idx = np.minimum(idx, end - 1)
-        return {
-            C.BATCH_IMAGES: torch.from_numpy(np.array(self._images(g))),  # (2, 3, H, W) uint8
+        out = {
             C.BATCH_STATE: torch.from_numpy(self._state[g].copy()),  # (58,)
             C.BATCH_ACTION: torch.from_numpy(self._action[idx]),  # (H, 35)
             C.BATCH_ACTION_PAD: torch.from_numpy(pad),  # (H,)
@@ -167,4 +182,23 @@ class ChunkDataset(torch.utils.data.Dataset):
             C.BATCH_TASK_INDEX: int(self._task[g]),
             C.BATCH_EMBODIMENT: self.embodiment_id,
         }
+        if self.with_images:
+            out[C.BATCH_IMAGES] = torch.from_numpy(np.array(self._images(g)))  # (2, 3, H, W) uint8
+        if self.state_history:
+            past = np.maximum(g - np.asarray(self.state_history), self._ep_start[g])
+            out[C.BATCH_STATE_HISTORY] = torch.from_numpy(self._state[past])  # (n_hist, 58)
+        return out
+
+    def row(self, i: int) -> int:
+        """The global row (index into every cache of this view) of sample ``i``."""
+        return int(self._rows[i])
+
+    @property
+    def num_rows(self) -> int:
+        """Rows of all episodes of all roots (both splits)."""
+        return len(self._ep_end)
+
+    def images_at(self, g: int) -> np.ndarray:
+        """(n_cams, 3, H, W) uint8 frames of global row ``g`` (from the decoded-frame cache)."""
+        return np.asarray(self._images(g))
 

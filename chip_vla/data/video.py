@@ -16,6 +16,7 @@ import numpy as np
 from chip_vla.data.errors import EmptyEpisodeError, FpsMismatchError, MissingFileError, VideoError
 
 _RATE_TOL = 0.01  # relative tolerance on the stream's average frame rate
+RESAMPLING_VERSION = "cv2-area/1"  # what resize_rgb does; caches of resized frames are keyed by it
 
 
 def resize_rgb(img: np.ndarray, size: tuple[int, int] | None) -> np.ndarray:

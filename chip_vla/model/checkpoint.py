@@ -89,27 +89,37 @@ def point_last(ckpt_root: Path, target_name: str) -> None:
 
 
 # ----------------------------------------------------------------------------- save
-def save_model_files(directory: Path, policy: Any, run_cfg: RunConfig) -> None:
-    """config.json + normalization.json + model.safetensors of ``policy`` into ``directory``."""
+def own_state_dict(model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """The model's tensors without a frozen pretrained encoder's (those load from their wheel)."""
+    prefix = model.images.frozen_prefix() if hasattr(model, "images") else None
+    return {k: v for k, v in model.state_dict().items() if prefix is None or not k.startswith(prefix)}
+
+
+def save_model_files(directory: Path, policy: Any, run_cfg: RunConfig, dtype: torch.dtype | None = None) -> None:
+    """config.json + normalization.json + model.safetensors of ``policy`` into ``directory`` (``dtype``: cast,
+    e.g. torch.float16 for a released checkpoint)."""
     from safetensors.torch import save_file
 
     directory.mkdir(parents=True, exist_ok=True)
     write_json(directory / CONFIG_NAME, run_cfg.to_dict())
     write_json(directory / STATS_NAME, policy.stats.to_dict())
-    state = {k: v.detach().cpu().contiguous() for k, v in policy.model.state_dict().items()}
+    state = {k: v.detach().cpu().contiguous() for k, v in own_state_dict(policy.model).items()}
+    if dtype is not None:
+        state = {k: v.to(dtype) if v.is_floating_point() else v for k, v in state.items()}
     fd, tmp = tempfile.mkstemp(prefix=f".{WEIGHTS_NAME}.", dir=directory)
     os.close(fd)
     save_file(state, tmp, metadata={"format": "pt", "producer": "chip_vla"})
     os.replace(tmp, directory / WEIGHTS_NAME)
 
 
-def save_pretrained(policy: Any, directory: str | Path, run_cfg: RunConfig | None = None) -> Path:
+def save_pretrained(policy: Any, directory: str | Path, run_cfg: RunConfig | None = None,
+                    dtype: torch.dtype | None = None) -> Path:
     """Write a self-contained checkpoint of ``policy`` to ``directory`` (atomically as a whole)."""
     directory = Path(directory)
     directory.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{directory.name}-", dir=directory.parent))
     try:
-        save_model_files(tmp, policy, run_cfg or RunConfig(model=policy.config))
+        save_model_files(tmp, policy, run_cfg or RunConfig(model=policy.config), dtype)
         publish_dir(tmp, directory)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -151,7 +161,7 @@ def load_state_dict_checked(path: Path, module: torch.nn.Module) -> None:
         state = load_file(str(path))
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{path}: corrupt or truncated safetensors file ({e})") from None
-    expected = module.state_dict()
+    expected = own_state_dict(module)
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))
     if missing or unexpected:
@@ -161,7 +171,7 @@ def load_state_dict_checked(path: Path, module: torch.nn.Module) -> None:
         if tuple(state[k].shape) != tuple(v.shape):
             raise CheckpointError(f"{path}: tensor {k!r} has shape {tuple(state[k].shape)} but the sizes in "
                                   f"{CONFIG_NAME} give {tuple(v.shape)}")
-    module.load_state_dict(state)
+    module.load_state_dict(state, strict=len(expected) == len(module.state_dict()))
 
 
 def load_policy(path: str | Path, device: str | torch.device = "cpu") -> Any:

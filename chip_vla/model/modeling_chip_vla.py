@@ -28,9 +28,11 @@ from chip_vla.constants import (
     BATCH_ACTION,
     BATCH_ACTION_PAD,
     BATCH_EMBODIMENT,
+    BATCH_IMAGE_FEATURES,
     BATCH_IMAGES,
     BATCH_INSTRUCTION,
     BATCH_STATE,
+    BATCH_STATE_HISTORY,
 )
 from chip_vla.model import flow_matching as fm
 from chip_vla.model.configuration_chip_vla import ChipVLAConfig
@@ -56,7 +58,7 @@ class ChipVLAModel(nn.Module):
         self.vl_norm = nn.LayerNorm(W)
         self.vl_blocks = nn.ModuleList([TransformerBlock(W, cfg.num_heads, cfg.ff_mult, cfg.dropout)
                                         for _ in range(cfg.vl_self_attention_layers)])
-        self.state_encoder = CategorySpecificMLP(E, cfg.state_dim, W, W)
+        self.state_encoder = CategorySpecificMLP(E, cfg.state_dim * (1 + len(cfg.state_history)), W, W)
         self.action_encoder = ActionEncoder(cfg.action_dim, W, E)
         self.future_tokens = nn.Parameter(0.02 * torch.randn(cfg.num_future_tokens, W))
         self.action_pos = nn.Parameter(0.02 * torch.randn(cfg.chunk_size, W))
@@ -65,8 +67,8 @@ class ChipVLAModel(nn.Module):
 
     # ------------------------------------------------------------------ conditioning (once per chunk)
     def encode_vl(self, images: Tensor, lang_feat: Tensor) -> Tensor:
-        """images (B, n_cam, 3, h, w) uint8, lang_feat (B, D) -> VL tokens (B, S, W)."""
-        img = self.images(images)  # (B, n_cam*P, W)
+        """images (B, n_cam, 3, h, w) uint8 (or cached tokens (B, n_cam, P, C) float), lang_feat (B, D) -> (B, S, W)."""
+        img = self.images(images) if images.dim() == 5 else self.images.from_features(images)  # (B, n_cam*P, W)
         lang = self.lang_proj(lang_feat.to(img.dtype)).reshape(img.shape[0], self.cfg.lang_tokens, -1)  # (B, L, W)
         x = self.vl_norm(torch.cat([img, lang], dim=1))  # (B, S, W)
         for blk in self.vl_blocks:
@@ -74,7 +76,7 @@ class ChipVLAModel(nn.Module):
         return x
 
     def condition(self, images: Tensor, lang_feat: Tensor, state_n: Tensor, emb: Tensor) -> tuple[Tensor, list]:
-        """State token (B, 1, W) and the cross-attention context of the VL tokens."""
+        """State token (B, 1, W) and the cross-attention context; state_n (B, 58 * (1 + n_hist)) normalised."""
         state_tok = self.state_encoder(state_n.unsqueeze(1), emb)  # (B, 1, W)
         return state_tok, self.dit.precompute_context(self.encode_vl(images, lang_feat))
 
@@ -136,7 +138,8 @@ class ChunkPredictor(nn.Module):
     """Raw observation -> physical action chunk; the graph exported to ONNX.
 
     Inputs: images (B, n_cam, 3, h, w) uint8, state (B, 58) float32, lang_feat (B, D) float32,
-    embodiment_id (B,) int64, noise (B, H, 35) float32. Output: actions (B, H, 35) float32.
+    embodiment_id (B,) int64, noise (B, H, 35) float32, and with ``state_history`` in the config
+    state_history (B, n_hist, 58) float32. Output: actions (B, H, 35) float32.
     """
 
     def __init__(self, model: ChipVLAModel, processor: ChipVLAProcessor) -> None:
@@ -145,10 +148,39 @@ class ChunkPredictor(nn.Module):
         self.processor = processor
 
     def forward(self, images: Tensor, state: Tensor, lang_feat: Tensor, embodiment_id: Tensor,
-                noise: Tensor) -> Tensor:
-        state_n = self.processor.normalize_state(state)
+                noise: Tensor, state_history: Tensor | None = None) -> Tensor:
+        state_n = state_input(self.processor, state, state_history)
         action_n = self.model.sample_actions(images, lang_feat, state_n, embodiment_id, noise)
         return self.processor.decode(action_n)
+
+
+def state_input(processor: ChipVLAProcessor, state: Tensor, history: Tensor | None) -> Tensor:
+    """Normalised [state_t, state_{t-k1}, ...] (B, 58 * (1 + n_hist)); ``history`` (B, n_hist, 58) or None."""
+    s = processor.normalize_state(state)
+    if history is None or history.shape[1] == 0:
+        return s
+    return torch.cat([s, processor.normalize_state(history).flatten(1)], dim=1)
+
+
+def prepare_history(obs: dict[str, Any], cfg: ChipVLAConfig, state: Tensor) -> Tensor | None:
+    """(B, n_hist, 58) past states for a history policy (None without one).
+
+    Missing from the observation (a client that does not send it): the current state repeated, which
+    is what training saw at an episode's first frames.
+    """
+    n = len(cfg.state_history)
+    if n == 0:
+        return None
+    h = obs.get(BATCH_STATE_HISTORY)
+    if h is None:
+        return state.unsqueeze(1).expand(-1, n, -1).clone()
+    h = torch.as_tensor(np.asarray(h) if not torch.is_tensor(h) else h, dtype=torch.float32)
+    if h.dim() == 2:
+        h = h.unsqueeze(0)
+    if tuple(h.shape) != (state.shape[0], n, cfg.state_dim):
+        raise DatasetMismatchError(f"observation field {BATCH_STATE_HISTORY!r} has shape {tuple(h.shape)}, expected "
+                                   f"({state.shape[0]}, {n}, {cfg.state_dim}) for state_history={cfg.state_history}")
+    return h
 
 
 class ActionQueueMixin:
@@ -213,7 +245,7 @@ class ChipVLAPolicy(ActionQueueMixin, nn.Module):
         self.config = config
         self.n_action_steps = config.n_action_steps
         self.model = ChipVLAModel(config)
-        self.processor = ChipVLAProcessor(stats)
+        self.processor = ChipVLAProcessor(stats, config.state_clip, config.state_min_half_range)
         self.predictor = ChunkPredictor(self.model, self.processor)
         self.reset()
 
@@ -242,8 +274,11 @@ class ChipVLAPolicy(ActionQueueMixin, nn.Module):
     def forward(self, batch: dict[str, Any], generator: torch.Generator | None = None) -> tuple[Tensor, dict]:
         """Training loss on a batch of BATCH_* keys -> (loss, logs)."""
         dev = self.device
-        images = batch[BATCH_IMAGES].to(dev, non_blocking=True)
-        state_n = self.processor.normalize_state(batch[BATCH_STATE].to(dev, non_blocking=True))
+        feats = batch.get(BATCH_IMAGE_FEATURES)  # cached frozen-encoder tokens replace the images
+        images = (feats if feats is not None else batch[BATCH_IMAGES]).to(dev, non_blocking=True)
+        hist = batch.get(BATCH_STATE_HISTORY) if self.config.state_history else None
+        state_n = state_input(self.processor, batch[BATCH_STATE].to(dev, non_blocking=True),
+                              None if hist is None else hist.to(dev, non_blocking=True))
         action_n = self.processor.normalize_action(batch[BATCH_ACTION].to(dev, non_blocking=True))
         is_pad = batch.get(BATCH_ACTION_PAD)
         is_pad = is_pad.to(dev) if is_pad is not None else None
@@ -275,8 +310,9 @@ class ChipVLAPolicy(ActionQueueMixin, nn.Module):
                 noise = torch.randn(B, self.config.chunk_size, self.config.action_dim)
             noise = torch.as_tensor(noise, dtype=torch.float32).reshape(B, self.config.chunk_size,
                                                                          self.config.action_dim)
+            hist = prepare_history(obs, self.config, state)
             out = self.predictor(images.to(dev), state.to(dev), self.language_features(instr).to(dev),
-                                 emb.to(dev), noise.to(dev))
+                                 emb.to(dev), noise.to(dev), None if hist is None else hist.to(dev))
         finally:
             self.train(was_training)
         return out.float().cpu()

@@ -9,7 +9,12 @@ clamping. Inputs (batch axis dynamic)::
     lang_feat      float32 (B, D)     instruction feature (table in the sidecar JSON)
     embodiment_id  int64   (B,)
     noise          float32 (B, H, 35) the t = 0 sample, so torch and ONNX can be compared exactly
+    state_history  float32 (B, n_hist, 58) only when the config has a ``state_history``
     -> actions     float32 (B, H, 35)
+
+With ``vision_backbone="effnet"`` the frozen EfficientNet-Lite0 is inside the graph (one graph:
+uint8 stereo pair in, chunk out). :func:`cached_onnx` keys its export by the SHA-256 of the weights
+file (kept in the sidecar), not by file times, so a fresh clone re-uses nothing stale.
 
 The text encoder is not in the graph: the sidecar ``<out>.json`` holds the config, the
 normalisation ranges and the feature of every instruction the checkpoint knows.
@@ -34,7 +39,12 @@ from chip_vla.model.checkpoint import (
 )
 from chip_vla.model.configuration_chip_vla import ChipVLAConfig, config_from_dict, config_to_dict
 from chip_vla.model.errors import CheckpointError, UnknownInstructionError
-from chip_vla.model.modeling_chip_vla import ActionQueueMixin, ChipVLAPolicy, prepare_observation
+from chip_vla.model.modeling_chip_vla import (
+    ActionQueueMixin,
+    ChipVLAPolicy,
+    prepare_history,
+    prepare_observation,
+)
 from chip_vla.model.processor_chip_vla import NormStats
 
 INPUT_NAMES = ["images", "state", "lang_feat", "embodiment_id", "noise"]
@@ -46,16 +56,21 @@ def sidecar_path(onnx_path: str | Path) -> Path:
     return Path(str(onnx_path) + ".json")
 
 
+def input_names(cfg: ChipVLAConfig) -> list[str]:
+    return INPUT_NAMES + (["state_history"] if cfg.state_history else [])
+
+
 def example_inputs(cfg: ChipVLAConfig, batch: int = 1, seed: int = 0) -> tuple[torch.Tensor, ...]:
     g = torch.Generator().manual_seed(seed)
-    return (
+    hist = (torch.randn(batch, len(cfg.state_history), cfg.state_dim, generator=g),) if cfg.state_history else ()
+    return (*(
         torch.randint(0, 256, (batch, cfg.n_cameras, 3, cfg.image_size, cfg.image_size), generator=g,
                       dtype=torch.uint8),
         torch.randn(batch, cfg.state_dim, generator=g),
         torch.randn(batch, cfg.text_feature_dim, generator=g),
         torch.zeros(batch, dtype=torch.long),
         torch.randn(batch, cfg.chunk_size, cfg.action_dim, generator=g),
-    )
+    ), *hist)
 
 
 def export_onnx(policy: ChipVLAPolicy, out: str | Path, check: bool = True) -> dict[str, Any]:
@@ -69,8 +84,9 @@ def export_onnx(policy: ChipVLAPolicy, out: str | Path, check: bool = True) -> d
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore", category=DeprecationWarning)  # the legacy exporter is the one we want
         warnings.simplefilter("ignore", category=torch.jit.TracerWarning)  # shape checks traced as constants
-        torch.onnx.export(policy.predictor, inputs, str(tmp), input_names=INPUT_NAMES, output_names=OUTPUT_NAMES,
-                          dynamic_axes={n: {0: "batch"} for n in INPUT_NAMES + OUTPUT_NAMES}, opset_version=OPSET,
+        names = input_names(cfg)
+        torch.onnx.export(policy.predictor, inputs, str(tmp), input_names=names, output_names=OUTPUT_NAMES,
+                          dynamic_axes={n: {0: "batch"} for n in names + OUTPUT_NAMES}, opset_version=OPSET,
                           dynamo=False)
     atomic_write_bytes(out, tmp.read_bytes())
     tmp.unlink(missing_ok=True)
@@ -80,7 +96,7 @@ def export_onnx(policy: ChipVLAPolicy, out: str | Path, check: bool = True) -> d
         "config": config_to_dict(cfg),
         "normalization": policy.stats.to_dict(),
         "instructions": {s: table[i].tolist() for i, s in enumerate(cfg.instructions)},
-        "inputs": INPUT_NAMES,
+        "inputs": input_names(cfg),
         "outputs": OUTPUT_NAMES,
     }
     write_json(sidecar_path(out), meta)
@@ -102,7 +118,7 @@ PARITY_TOL = 1e-3  # max abs difference (actions, un-normalised) accepted betwee
 def cached_onnx(checkpoint: str | Path, tol: float = PARITY_TOL) -> Path:
     """The ONNX export of a checkpoint (or run dir), made once and kept as ``<checkpoint>/policy.onnx``.
 
-    Re-exported when the weights are newer than the export. The export's torch/ONNX parity is
+    Re-exported when the weights' SHA-256 differs from the one the export recorded. The export's torch/ONNX parity is
     checked and kept in the sidecar (``parity_max_abs_diff``); above ``tol`` it is refused
     (:class:`CheckpointError`: run the torch runtime instead).
     """
@@ -110,9 +126,11 @@ def cached_onnx(checkpoint: str | Path, tol: float = PARITY_TOL) -> Path:
     out = ckpt / ONNX_CACHE_NAME
     weights = ckpt / WEIGHTS_NAME
     side = sidecar_path(out)
-    if out.exists() and side.exists() and (not weights.exists() or out.stat().st_mtime >= weights.stat().st_mtime):
-        diff = read_json(side).get("parity_max_abs_diff")
-        if diff is not None and diff <= tol:
+    digest = _sha256(weights) if weights.exists() else None
+    if out.exists() and side.exists():
+        meta = read_json(side)
+        diff = meta.get("parity_max_abs_diff")
+        if meta.get("weights_sha256") == digest and diff is not None and diff <= tol:
             return out
     try:
         report = export_onnx(load_policy(ckpt), out)
@@ -121,11 +139,22 @@ def cached_onnx(checkpoint: str | Path, tol: float = PARITY_TOL) -> Path:
                               f"use --runtime torch, or copy the checkpoint somewhere writable") from e
     meta = read_json(side)
     meta["parity_max_abs_diff"] = report["max_abs_diff"]
+    meta["weights_sha256"] = digest
     write_json(side, meta)
     if report["max_abs_diff"] > tol:
         raise CheckpointError(f"{out}: the ONNX export differs from the torch checkpoint by "
                               f"{report['max_abs_diff']:.2e} (> {tol:g}); use --runtime torch")
     return out
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 @torch.no_grad()
@@ -191,10 +220,12 @@ class OnnxPolicy(ActionQueueMixin):
             self.instructions[s] = f
 
     def run(self, images: np.ndarray, state: np.ndarray, lang_feat: np.ndarray, embodiment_id: np.ndarray,
-            noise: np.ndarray) -> np.ndarray:
+            noise: np.ndarray, state_history: np.ndarray | None = None) -> np.ndarray:
         """The raw graph call on numpy inputs (see the module docstring for shapes)."""
         feeds = dict(zip(INPUT_NAMES, (images, state.astype(np.float32), lang_feat.astype(np.float32),
                                        embodiment_id.astype(np.int64), noise.astype(np.float32)), strict=True))
+        if self.config.state_history:
+            feeds["state_history"] = np.asarray(state_history, np.float32)
         return self.session.run(OUTPUT_NAMES, feeds)[0]
 
     def predict_action_chunk(self, obs: dict[str, Any], noise: Any = None) -> torch.Tensor:
@@ -202,8 +233,9 @@ class OnnxPolicy(ActionQueueMixin):
         images, state, instr, emb = prepare_observation(obs, self.config)
         B, H, A = images.shape[0], self.config.chunk_size, self.config.action_dim
         noise = torch.randn(B, H, A) if noise is None else torch.as_tensor(noise, dtype=torch.float32)
+        hist = prepare_history(obs, self.config, state)
         out = self.run(images.numpy(), state.numpy(), self.language_features(instr), emb.numpy(),
-                       noise.reshape(B, H, A).numpy())
+                       noise.reshape(B, H, A).numpy(), None if hist is None else hist.numpy())
         return torch.from_numpy(out)
 
 

@@ -7,6 +7,9 @@
   flow's residual noise on a constant dimension came out at full unit scale — base velocity
   commands of ±0.16 m/s and a pelvis height of 0.70–0.83 m on a task that never walks, and the
   robot fell in 3 of 4 trials of the first ``make demo``).
+* State only: a half-range below ``state_min_half_range`` (config, 0.01 m | rad) is raised to it,
+  and the normalised state is clipped to ``±state_clip`` (config, 3): a near-constant dimension
+  (head height, half-range 3e-6 m in ``hold_and_wipe``) made a 1 mm drift hundreds of units.
 * Outputs are un-normalised, each rot6d block is re-orthonormalised by Gram–Schmidt (first two
   **rows** of R, as :mod:`chip_vla.rotations`), compliance is clamped to
   ``[COMPLIANCE_MIN, COMPLIANCE_MAX]`` m/N and hand closure to ``[0, 1]``.
@@ -116,13 +119,16 @@ def gram_schmidt_rot6d(x: Tensor) -> Tensor:
 class ChipVLAProcessor(nn.Module):
     """Holds the normalisation ranges as buffers (so they move with the model and export to ONNX)."""
 
-    def __init__(self, stats: NormStats) -> None:
+    def __init__(self, stats: NormStats, state_clip: float = 0.0, state_min_half_range: float = _MIN_HALF_RANGE) -> None:
         super().__init__()
         self.stats = stats
+        self.state_clip = float(state_clip)
         for kind in ("state", "action"):
             lo = torch.as_tensor(getattr(stats, f"{kind}_low"), dtype=torch.float32)
             hi = torch.as_tensor(getattr(stats, f"{kind}_high"), dtype=torch.float32)
             half = (hi - lo) / 2
+            if kind == "state":  # a near-constant state dimension gets the floor (1 mm drift != 300 units)
+                half = torch.where(half < _MIN_HALF_RANGE, half, half.clamp_min(state_min_half_range))
             self.register_buffer(f"{kind}_center", (hi + lo) / 2, persistent=False)
             self.register_buffer(f"{kind}_half", torch.where(half < _MIN_HALF_RANGE, torch.ones_like(half), half),
                                  persistent=False)
@@ -132,7 +138,9 @@ class ChipVLAProcessor(nn.Module):
                              persistent=False)  # decoding: constant dimensions stay at their constant
 
     def normalize_state(self, state: Tensor) -> Tensor:
-        return (state - self.state_center) / self.state_half  # (B, 58)
+        """(..., 58) physical -> normalised, clipped to [-state_clip, state_clip] when state_clip > 0."""
+        y = (state - self.state_center) / self.state_half
+        return y.clamp(-self.state_clip, self.state_clip) if self.state_clip > 0 else y
 
     def normalize_action(self, action: Tensor) -> Tensor:
         return (action - self.action_center) / self.action_half  # (B, H, 35)

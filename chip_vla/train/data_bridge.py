@@ -1,7 +1,9 @@
 """The model's view of training data: splits, statistics, instructions, and a feature check.
 
 ``chip_vla.data.training.ChunkDataset`` provides the samples (dicts of BATCH_* keys); this
-module only opens it and checks that its features match the config before a run writes anything.
+module opens it (with the config's ``state_history``), checks that its features match the config
+before a run writes anything, and with ``vision_backbone="effnet"`` + ``train.feature_cache`` wraps
+both splits in the frozen encoder's feature cache (:mod:`chip_vla.train.feature_cache`).
 """
 
 from __future__ import annotations
@@ -28,24 +30,35 @@ class TrainingData:
     stats: NormStats
     instructions: list[str]
     source: str  # names the dataset(s) in error messages
+    stored_image_size: int | None = None  # the datasets' stored image side [px] (the image path's middle size)
 
 
 def load_training_data(roots: list[Path], model_cfg: ChipVLAConfig, train_cfg: TrainConfig,
-                       cache_dir: Path | None = None) -> TrainingData:
+                       cache_dir: Path | None = None, rebuild_cache: bool = False,
+                       progress: bool = True) -> TrainingData:
     """Open ``roots`` as chip_vla datasets (episodes held out by ``val_fraction``) and check them."""
     from chip_vla.data.training import ChunkDataset
 
     source = ", ".join(str(r) for r in roots)
     kw = dict(chunk=model_cfg.chunk_size, image_size=model_cfg.image_size, val_fraction=train_cfg.val_fraction,
-              seed=train_cfg.seed, cache_dir=cache_dir)
+              seed=train_cfg.seed, cache_dir=cache_dir, state_history=model_cfg.state_history)
     train = ChunkDataset([Path(r) for r in roots], split="train", **kw)
     val = ChunkDataset([Path(r) for r in roots], split="val", **kw)
     if len(val) == 0:
         val = None
     stats = NormStats.from_dataset_stats(train.stats, f"{source} (statistics)")
     instructions = list(dict.fromkeys(list(train.instructions) + (list(val.instructions) if val else [])))
-    data = TrainingData(train=train, val=val, stats=stats, instructions=instructions, source=source)
+    stored = train.stored_size[0] if train.stored_size and train.stored_size[0] == train.stored_size[1] else None
+    data = TrainingData(train=train, val=val, stats=stats, instructions=instructions, source=source,
+                        stored_image_size=stored)
     check_features(data, model_cfg)
+    if model_cfg.vision_backbone == "effnet" and train_cfg.feature_cache:
+        from chip_vla.train.feature_cache import FeatureCacheConfig, FeatureView, build_or_open
+
+        cache = build_or_open(train, model_cfg, FeatureCacheConfig(copies=train_cfg.feature_copies),
+                              cache_dir=cache_dir, rebuild=rebuild_cache, progress=progress)
+        data.train = FeatureView(train, cache, augment_copies=True)
+        data.val = FeatureView(val, cache, augment_copies=False) if val is not None else None
     return data
 
 

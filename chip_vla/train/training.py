@@ -32,7 +32,7 @@ from chip_vla.model import checkpoint as ck
 from chip_vla.model.configuration_chip_vla import RunConfig
 from chip_vla.model.errors import CheckpointError, ConfigError, OutputExistsError
 from chip_vla.model.flow_matching import masked_mse
-from chip_vla.model.modeling_chip_vla import ChipVLAPolicy
+from chip_vla.model.modeling_chip_vla import ChipVLAPolicy, state_input
 from chip_vla.train.data_bridge import TrainingData
 from chip_vla.train.run_logs import RunLogger
 from chip_vla.train.sampler import StreamBatchSampler
@@ -91,7 +91,7 @@ def _check_resume_config(saved: RunConfig, given: RunConfig, source: Path) -> Ru
         if getattr(saved.train, name) != getattr(given.train, name):
             raise ConfigError(f"{source}: train.{name}={getattr(saved.train, name)} in the run, "
                               f"{getattr(given.train, name)} requested; --resume needs the same value")
-    skip = {"text_encoder", "text_feature_dim", "instructions"}
+    skip = {"text_encoder", "text_feature_dim", "instructions", "stored_image_size"}
     for f in dataclasses.fields(saved.model):
         if f.name not in skip and getattr(saved.model, f.name) != getattr(given.model, f.name):
             raise ConfigError(f"{source}: model.{f.name}={getattr(saved.model, f.name)!r} in the run, "
@@ -130,8 +130,9 @@ def evaluate(policy: ChipVLAPolicy, loader: DataLoader, max_batches: int) -> tup
             break
         loss, _ = policy(batch, generator=g)
         m, pp = policy.model, policy.processor
-        images = batch[C.BATCH_IMAGES].to(dev)
-        state_n = pp.normalize_state(batch[C.BATCH_STATE].to(dev))
+        images = batch.get(C.BATCH_IMAGE_FEATURES, batch.get(C.BATCH_IMAGES)).to(dev)
+        hist = batch.get(C.BATCH_STATE_HISTORY) if policy.config.state_history else None
+        state_n = state_input(pp, batch[C.BATCH_STATE].to(dev), None if hist is None else hist.to(dev))
         action_n = pp.normalize_action(batch[C.BATCH_ACTION].to(dev))
         emb = torch.as_tensor(batch.get(C.BATCH_EMBODIMENT, torch.zeros(len(images), dtype=torch.long))).to(dev)
         noise = torch.randn(action_n.shape, generator=g).to(dev)
@@ -180,7 +181,10 @@ def finetune(out: str | Path, data: TrainingData, run_cfg: RunConfig, resume: bo
         policy.model.language.fill_from_encoder()
         train_state, rng = None, None
     else:
-        policy = ChipVLAPolicy.create(run_cfg.model, data.stats, data.instructions)
+        model_cfg = run_cfg.model
+        if model_cfg.stored_image_size is None and data.stored_image_size is not None:
+            model_cfg = dataclasses.replace(model_cfg, stored_image_size=data.stored_image_size)
+        policy = ChipVLAPolicy.create(model_cfg, data.stats, data.instructions)
         train_state, rng = None, None
     run_cfg = RunConfig(model=policy.config, train=tc)
     unknown = sorted(set(data.instructions) - set(policy.config.instructions))
