@@ -14,14 +14,19 @@ from __future__ import annotations
 import argparse
 import sys
 
-from chip_vla.app.policy_args import add_policy_arguments, policy_spec_from_args
+from chip_vla.app.policy_args import (
+    add_controller_arguments,
+    add_policy_arguments,
+    controller_choice_from_args,
+    policy_spec_from_args,
+)
 from chip_vla.runtime.executor import add_executor_arguments
 
 HELP = "evaluate a policy (scripted expert or checkpoint) on a task: seeded trials, eval_info.json, plots, videos"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--task", required=True, help="task id (a file tasks/<id>.toml)")
+    p.add_argument("--task", required=True, help="task id (a file chip_vla/tasks/specs/<id>.toml)")
     p.add_argument("--trials", type=int, default=20, help="number of episodes; trial i uses seed + i")
     p.add_argument("--seed", type=int, default=0, help="seed of the first trial")
     p.add_argument("--workers", type=int, default=1,
@@ -33,14 +38,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time-limit", type=float, default=None, help="override the task's time limit [s]")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     add_policy_arguments(p)
+    add_controller_arguments(p)
     add_executor_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
-    from chip_vla.model.errors import ModelError
-    from chip_vla.runtime.executor import ExecutorError, ExecutorSpec
-    from chip_vla.runtime.rollout import RolloutError
-    from chip_vla.tasks import TaskError, load_task
+    from chip_vla.errors import ChipVlaError
+    from chip_vla.runtime.executor import ExecutorSpec
+    from chip_vla.tasks import load_task
     from chip_vla.tasks.evaluate import run_eval
 
     if args.trials < 1 or args.workers < 1:
@@ -52,8 +57,8 @@ def run(args: argparse.Namespace) -> int:
         executor = ExecutorSpec(kind=args.executor, workers=args.workers, ray_address=args.ray_address)
         info = run_eval(task, policy, trials=args.trials, seed=args.seed, workers=args.workers, out_dir=args.out,
                         video=args.video, progress=not args.no_progress, time_limit_s=args.time_limit, rrd=args.rrd,
-                        executor=executor)
-    except (TaskError, ValueError, RolloutError, ModelError, ExecutorError) as e:  # all raised before the first trial
+                        executor=executor, controller=controller_choice_from_args(args))
+    except (ChipVlaError, ValueError) as e:  # all raised before the first trial
         print(f"chip-vla eval: {e}", file=sys.stderr)
         return 2
     a = info.aggregated

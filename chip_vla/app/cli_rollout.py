@@ -19,13 +19,18 @@ from __future__ import annotations
 import argparse
 import sys
 
-from chip_vla.app.policy_args import add_policy_arguments, policy_spec_from_args
+from chip_vla.app.policy_args import (
+    add_controller_arguments,
+    add_policy_arguments,
+    controller_choice_from_args,
+    policy_spec_from_args,
+)
 
 HELP = "run one autonomous trial of a policy (checkpoint, ONNX, server or expert) on a task: result, mp4, .rrd"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--task", required=True, help="task id (a file tasks/<id>.toml)")
+    p.add_argument("--task", required=True, help="task id (a file chip_vla/tasks/specs/<id>.toml)")
     p.add_argument("--seed", type=int, default=1000, help="trial seed (demos use 0, 1, ...; evaluate on >= 1000)")
     p.add_argument("--out", default=None, help="output directory (default runs/rollout_<task>_seed<S>)")
     p.add_argument("--video", action="store_true", help="mp4: scene view + both head cameras, captions")
@@ -33,6 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time-limit", type=float, default=None, help="override the task's time limit [s]")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_policy_arguments(p)
+    add_controller_arguments(p)
     r = p.add_argument_group("robot (--robot dds)")
     r.add_argument("--robot", choices=("sim", "dds"), default="sim", help="sim: MuJoCo task episode; dds: a robot over DDS")
     r.add_argument("--domain", type=int, default=0, help="DDS domain id")
@@ -96,9 +102,8 @@ def run_dds(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from chip_vla.model.errors import ModelError
-    from chip_vla.runtime.rollout import RolloutError
-    from chip_vla.tasks import TaskError, load_task
+    from chip_vla.errors import ChipVlaError
+    from chip_vla.tasks import load_task
     from chip_vla.tasks.evaluate import run_eval
 
     if args.robot == "dds":
@@ -108,15 +113,16 @@ def run(args: argparse.Namespace) -> int:
         task = load_task(args.task)
         policy = policy_spec_from_args(args)
         info = run_eval(task, policy, trials=1, seed=args.seed, workers=1, out_dir=out, video=args.video,
-                        progress=not args.no_progress, time_limit_s=args.time_limit, rrd=args.rrd, plot=False)
-    except (TaskError, ValueError, RolloutError, ModelError) as e:
+                        progress=not args.no_progress, time_limit_s=args.time_limit, rrd=args.rrd, plot=False,
+                        controller=controller_choice_from_args(args))
+    except (ChipVlaError, ValueError) as e:
         print(f"chip-vla rollout: {e}", file=sys.stderr)
         return 2
     ep = info.per_episode[0]
     verdict = "SUCCESS" if ep.success else f"FAILED ({ep.failure_mode}{': ' + ep.reason if ep.reason else ''})"
     print(f"{task.id} seed {ep.seed} / {info.policy}: {verdict} at t={ep.time_s:.1f} s (progress {ep.max_reward:.2f}), "
           f"peak contact force L/R {ep.peak_contact_force_n[0]:.1f}/{ep.peak_contact_force_n[1]:.1f} N, "
-          f"wall {ep.wall_s:.1f} s, assists {info.assists}")
+          f"wall {ep.wall_s:.1f} s, controller {info.controller['backend']}, assists {info.assists}")
     if ep.policy:
         lat = ep.policy_latency_ms or {}
         print(f"policy: {ep.policy['queries']} queries, latency p50 {lat.get('p50', float('nan')):.1f} ms "

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from chip_vla.runtime.control.factory import CONTROLLERS, ControllerChoice
 from chip_vla.tasks.policy import RUNTIMES, PolicySpec
 
 
@@ -46,3 +47,18 @@ def policy_spec_from_args(args: argparse.Namespace) -> PolicySpec:
                       n_action_steps=args.n_action_steps, ensemble_k=args.ensemble_k,
                       allow_unseen_task=args.allow_unseen_task, timeout_s=args.server_timeout,
                       runtime=args.runtime or ("onnx" if args.device == "cpu" else "torch"))
+
+
+def add_controller_arguments(p: argparse.ArgumentParser) -> None:
+    """--controller model|learned and the learned controller's policy file."""
+    g = p.add_argument_group("controller")
+    g.add_argument("--controller", default="model", choices=CONTROLLERS,
+                   help="the compliant controller under the action source: model (the model-based one) or "
+                        "learned (a learned CHIP policy, --controller-onnx)")
+    g.add_argument("--controller-onnx", default=None, metavar="PATH",
+                   help="--controller learned: the controller's ONNX file (e.g. bench/chip_policies/chip.onnx)")
+
+
+def controller_choice_from_args(args: argparse.Namespace) -> ControllerChoice:
+    """The :class:`ControllerChoice` of ``--controller`` / ``--controller-onnx``."""
+    return ControllerChoice(kind=args.controller, onnx=args.controller_onnx)

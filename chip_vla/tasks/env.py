@@ -21,6 +21,7 @@ import numpy as np
 from chip_vla import layout
 from chip_vla.constants import FPS
 from chip_vla.runtime.control.controller import ControllerConfig, ImpedanceConfig
+from chip_vla.runtime.control.factory import ControllerChoice, make_controller
 from chip_vla.runtime.control.types import CommandError, ControlInput, blend
 from chip_vla.runtime.g1 import G1ModelConfig, build_model
 from chip_vla.runtime.observation import Observation
@@ -50,8 +51,10 @@ class StepResult:
 class TaskEnv:
     """A task in sim. ``reset(seed)`` builds the seeded scene (a fresh model per episode)."""
 
-    def __init__(self, spec: TaskSpec, model_config: G1ModelConfig | None = None, render: bool = False):
+    def __init__(self, spec: TaskSpec, model_config: G1ModelConfig | None = None, render: bool = False,
+                 controller: ControllerChoice | None = None):
         self.spec = spec
+        self.controller_choice = controller or ControllerChoice()
         self.model_config = model_config or G1ModelConfig()
         self.render = render
         self.substeps = int(round(100 / FPS))
@@ -65,9 +68,9 @@ class TaskEnv:
         self.scene = self.kind.make_scene(spec, seed)
         self.g1 = build_model(self.model_config, self.scene)
         imp = ImpedanceConfig(unidirectional=spec.controller.unidirectional, axis=spec.controller.axis)
-        self.loop = SimControlLoop(self.g1, assist=BaseAssistConfig(mode=spec.base_assist,
-                                                                           timeconst=spec.base_assist_timeconst_s),  # type: ignore[arg-type]
-                                   controller_config=ControllerConfig(impedance=imp))
+        controller = make_controller(self.controller_choice, self.g1, ControllerConfig(impedance=imp))
+        self.loop = SimControlLoop(self.g1, controller, assist=BaseAssistConfig(
+            mode=spec.base_assist, timeconst=spec.base_assist_timeconst_s))  # type: ignore[arg-type]
         self.loop.reset(self.scene.initial_qpos(self.g1))
         self.sim = self.loop.sim
         self.m, self.d = self.sim.m, self.sim.d

@@ -12,13 +12,14 @@ from __future__ import annotations
 import os
 import time
 import traceback
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from chip_vla import layout
 from chip_vla.constants import FPS
+from chip_vla.runtime.control.factory import ControllerChoice
 from chip_vla.runtime.executor import ExecutorSpec, run_all
 from chip_vla.tasks.kind import get_kind
 from chip_vla.tasks.policy import PolicySpec, make_policy
@@ -39,6 +40,7 @@ class TrialConfig:
     render: bool = False  # render the stereo pair each step even if the policy does not need it
     progress: bool = False
     time_limit_s: float | None = None  # override (tests: short episodes)
+    controller: ControllerChoice = field(default_factory=ControllerChoice)  # the controller backend
 
 
 def run_trial(cfg: TrialConfig) -> EpisodeResult:
@@ -50,7 +52,7 @@ def run_trial(cfg: TrialConfig) -> EpisodeResult:
     t0 = time.perf_counter()
     task = cfg.task if cfg.time_limit_s is None else dataclasses.replace(cfg.task, time_limit_s=cfg.time_limit_s)
     policy = make_policy(cfg.policy, task)
-    env = TaskEnv(task, render=bool(policy.needs_images or cfg.render))
+    env = TaskEnv(task, render=bool(policy.needs_images or cfg.render), controller=cfg.controller)
     obs = env.reset(cfg.seed)
     policy.reset(env, cfg.seed)
     writer, renderer = _video(cfg, env)
@@ -208,7 +210,7 @@ def preflight(policy: PolicySpec, task: TaskSpec) -> None:
 def run_eval(task: TaskSpec, policy: PolicySpec, trials: int = 20, seed: int = 0, workers: int = 1,
              out_dir: str | Path | None = None, video: bool = False, progress: bool = False,
              time_limit_s: float | None = None, plot: bool = True, rrd: bool = False,
-             executor: ExecutorSpec | None = None) -> EvalInfo:
+             executor: ExecutorSpec | None = None, controller: ControllerChoice | None = None) -> EvalInfo:
     """Run ``trials`` seeded episodes; writes ``eval_info.json`` (+ summary PNG, videos) to ``out_dir``.
 
     ``executor``: where the trials run (default: a local pool of ``workers``); a trial whose worker
@@ -221,7 +223,7 @@ def run_eval(task: TaskSpec, policy: PolicySpec, trials: int = 20, seed: int = 0
     cfgs = [TrialConfig(task=task, policy=policy, seed=seed + i, episode_ix=i, progress=progress,
                         video_path=str(out / "videos" / f"episode_{i:03d}_seed_{seed + i}.mp4") if video and out else None,
                         rrd_path=str(out / "rrd" / f"episode_{i:03d}_seed_{seed + i}.rrd") if rrd and out else None,
-                        time_limit_s=time_limit_s) for i in range(trials)]
+                        time_limit_s=time_limit_s, controller=controller or ControllerChoice()) for i in range(trials)]
     results, execution = _map(cfgs, workers, progress, executor)
     eps = sorted(results, key=lambda e: e.episode_ix)
     limit = time_limit_s if time_limit_s is not None else task.time_limit_s
@@ -229,7 +231,8 @@ def run_eval(task: TaskSpec, policy: PolicySpec, trials: int = 20, seed: int = 0
                     assists={"base_assist": task.base_assist, "base_assist_timeconst_s": task.base_assist_timeconst_s,
                              "grasp_assist": task.grasp.assist, "grasp_break_force_n": task.grasp.break_force_n,
                              "objects_in_hand_at_reset": get_kind(task.kind).objects_in_hand_at_reset},
-                    controller=asdict(task.controller), per_episode=tuple(eps),
+                    controller={"backend": (controller or ControllerChoice()).name, **asdict(task.controller)},
+                    per_episode=tuple(eps),
                     aggregated=Aggregated.of(eps, round(time.perf_counter() - t0, 3)), execution=execution)
     if out is not None:
         info.write(out / "eval_info.json")
@@ -261,6 +264,7 @@ def _map(cfgs: list[TrialConfig], workers: int, progress: bool,
                 bar.update(1)
     else:
         os.environ["CHIP_VLA_EVAL_WORKERS"] = str(workers)
+        t_submit = time.perf_counter()
         try:
             for o in run_all(ex, _trial_safe, ((c.episode_ix, c) for c in cfgs)):
                 c = cfgs[o.key]
@@ -272,9 +276,10 @@ def _map(cfgs: list[TrialConfig], workers: int, progress: bool,
                 if bar is not None:
                     bar.update(1)
                     bar.set_postfix_str(f"retries {ex.retries}")
+            execution["run_s"] = round(time.perf_counter() - t_submit, 3)  # first submit to last result
             execution["retries"] = ex.retries
             execution["slots"] = ex.slots
-            execution["init_s"] = round(getattr(ex, "init_s", 0.0), 3)
+            execution["init_s"] = round(getattr(ex, "init_s", 0.0), 3)  # ray.init (0 for the local pool)
         finally:
             ex.close()
     if bar is not None:

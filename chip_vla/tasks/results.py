@@ -106,7 +106,7 @@ class EvalInfo:
     seed: int  # seed of the first trial; trial i uses seed + i
     time_limit_s: float
     assists: dict  # the sim shortcuts that were on
-    controller: dict  # controller options of the task (unidirectional compliance, ...)
+    controller: dict  # the controller backend ("model" or "learned:<onnx>") and the task's controller options
     per_episode: tuple[EpisodeResult, ...]
     aggregated: Aggregated
     # where the trials ran: executor ('local' | 'ray'), workers, retries (resubmissions after a worker

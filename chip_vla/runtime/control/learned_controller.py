@@ -84,11 +84,38 @@ class LearnedControllerConfig:
 
 @dataclass
 class LearnedDiagnostics:
+    """:class:`~chip_vla.runtime.control.controller.StepDiagnostics` of a learned controller's step."""
+
     obs: np.ndarray
     raw_action: np.ndarray  # (29,) IsaacLab order
     planner = None  # SimControlLoop reads diag.planner; a learned controller has no separate planner
-    saturated: np.ndarray = field(default_factory=lambda: np.zeros(NUM_JOINTS, bool))
-    warnings: list[str] = field(default_factory=list)
+    saturated: np.ndarray = field(default_factory=lambda: np.zeros(NUM_JOINTS, bool))  # |raw action| at the clip
+    warnings: list[str] = field(default_factory=list)  # e.g. a clamped 1/k
+    target_clipped: np.ndarray = field(default_factory=lambda: np.zeros(3, bool))  # never: no reach envelope
+    target_clipped: np.ndarray = field(default_factory=lambda: np.zeros(3, bool))  # targets are not saturated
+
+
+class _BaseFrameMixin:
+    """The LocalController members of a controller without a separate planner or reach envelope."""
+
+    cfg: LearnedControllerConfig
+    _base_xy_yaw: tuple[np.ndarray, float] = (np.zeros(2), 0.0)
+
+    @property
+    def control_dt(self) -> float:
+        return self.cfg.control_dt
+
+    def path_pose(self) -> tuple[np.ndarray, float]:
+        """No planner: the pelvis pose estimate of the last step (xy, yaw)."""
+        return self._base_xy_yaw[0].copy(), self._base_xy_yaw[1]
+
+    def reach_spheres(self) -> tuple[np.ndarray, float]:
+        """No reach envelope (the policy sees the raw targets): unbounded spheres at the nominal shoulders."""
+        return np.array([[0.0, 0.17, 0.24], [0.0, -0.17, 0.24]]), float("inf")
+
+    def _track_base(self, proprio: Proprio) -> None:
+        R = quat_to_matrix(np.asarray(proprio.base_quat, float))
+        self._base_xy_yaw = (np.asarray(proprio.base_pos, float)[:2].copy(), float(np.arctan2(R[1, 0], R[0, 0])))
 
 
 def gravity_in_pelvis(quat_wxyz: np.ndarray) -> np.ndarray:
@@ -104,7 +131,7 @@ def three_point_obs(targets: ThreePoint) -> tuple[np.ndarray, np.ndarray]:
     return targets.pos[order].reshape(9), quats.reshape(12)
 
 
-class DampingController:
+class DampingController(_BaseFrameMixin):
     """A LocalController that only damps (the safe stand-in when a learned controller cannot run)."""
 
     def __init__(self, reason: str, damping_kd: float = 2.0, control_dt: float = 0.02) -> None:
@@ -117,10 +144,14 @@ class DampingController:
         pass
 
     def step(self, cmd: ControlInput, proprio: Proprio) -> MotorCommand:
+        self._track_base(proprio)
         return MotorCommand.damping(proprio.q, self.damping_kd)
 
+    def current_targets(self) -> ThreePoint:
+        raise ChipRuntimeError(f"the damping stand-in holds no targets ({self.fault})")
 
-class LearnedController:
+
+class LearnedController(_BaseFrameMixin):
     """SONIC-convention ONNX policy -> joint PD targets."""
 
     def __init__(self, onnx_path: str | Path, config: LearnedControllerConfig | None = None, g1=None) -> None:
@@ -149,6 +180,39 @@ class LearnedController:
         self._last_action = np.zeros(NUM_JOINTS)
         self.fault: str | None = None
         self.diag: LearnedDiagnostics | None = None
+        self._warnings: list[str] = []
+        self._base_pose = (np.zeros(2), 0.0)
+
+    @property
+    def control_dt(self) -> float:
+        """Policy period [s]."""
+        return self.cfg.control_dt
+
+    def reach_spheres(self) -> tuple[np.ndarray, float]:
+        """(2, 3) root-frame shoulder positions of the default pose and the model-based reach radius [m]
+        (the learned policy saturates nothing itself; experts use this to keep targets reachable)."""
+        from chip_vla.runtime.control.config import ReachEnvelope
+
+        d = self._default_pose_data()
+        Rr, pr = d.xmat[self.g1.root_body].reshape(3, 3), d.xpos[self.g1.root_body]
+        centres = np.stack([Rr.T @ (d.xpos[self.g1.body(f"{s}_shoulder_pitch_link")] - pr) for s in ("left", "right")])
+        return centres, float(ReachEnvelope().max_reach)
+
+    def path_pose(self) -> tuple[np.ndarray, float]:
+        """The pelvis' world (xy, yaw) at the last step: a learned controller has no separate planner path."""
+        return self._base_pose[0].copy(), self._base_pose[1]
+
+    def _default_pose_data(self):
+        if self.g1 is None:
+            raise ValueError("LearnedController needs the G1 model for the 3-point poses of its default pose: "
+                             "pass g1=build_model()")
+        import mujoco
+
+        d = mujoco.MjData(self.g1.model)
+        d.qpos[:] = self.g1.home_qpos
+        d.qpos[self.g1.joint_qpos] = self.default
+        mujoco.mj_kinematics(self.g1.model, d)
+        return d
 
     def _check_io(self) -> None:
         ins, outs = self.session.get_inputs(), self.session.get_outputs()
@@ -197,7 +261,16 @@ class LearnedController:
             self._hist[k].append(v)
         self._hist["his_last_actions_10frame_step1"].append(self._last_action.copy())
         pos, quat = three_point_obs(cmd.targets)
-        comp = np.minimum(np.maximum(np.asarray(cmd.compliance, float), COMPLIANCE_MIN), COMPLIANCE_MAX)
+        raw = np.asarray(cmd.compliance, float)
+        comp = np.minimum(np.maximum(raw, COMPLIANCE_MIN), COMPLIANCE_MAX)
+        self._warnings = []
+        if np.any(np.abs(comp - raw) > 1e-6):
+            self._warnings.append(f"compliance {np.round(raw, 4).tolist()} clamped to [{COMPLIANCE_MIN}, "
+                                  f"{COMPLIANCE_MAX}] m/N")
+            log.warning(self._warnings[-1])
+        q_b = np.asarray(proprio.base_quat, float)
+        yaw = float(np.arctan2(2 * (q_b[0] * q_b[3] + q_b[1] * q_b[2]), 1 - 2 * (q_b[2] ** 2 + q_b[3] ** 2)))
+        self._base_pose = (np.asarray(proprio.base_pos, float)[:2].copy(), yaw)
         b = cmd.base
         values = {"vr_3point_local_target": pos, "vr_3point_local_orn_target": quat,
                   "compliance": COMPLIANCE_OBS_SCALE * comp,
@@ -209,6 +282,7 @@ class LearnedController:
         return obs
 
     def step(self, cmd: ControlInput, proprio: Proprio) -> MotorCommand:
+        self._track_base(proprio)
         if self.fault is not None:
             return MotorCommand.damping(proprio.q, self.cfg.damping_kd)
         try:
@@ -223,26 +297,22 @@ class LearnedController:
                           f"observation layout is {self.cfg.layout.size} floats; motors held in damping")
             log.error(self.fault)
             return MotorCommand.damping(proprio.q, self.cfg.damping_kd)
+        saturated = np.zeros(NUM_JOINTS, bool)
         if self.cfg.action_clip is not None:
+            saturated = (np.abs(a) >= self.cfg.action_clip)[self.i2m]
             a = np.clip(a, -self.cfg.action_clip, self.cfg.action_clip)
         self._last_action = a
         q_target = self.default + self.scale * a[self.i2m]  # IsaacLab -> MuJoCo order
-        self.diag = LearnedDiagnostics(obs=obs.copy(), raw_action=a.copy())
+        self.diag = LearnedDiagnostics(obs=obs.copy(), raw_action=a.copy(), saturated=saturated,
+                                       warnings=list(self._warnings))
         return MotorCommand(q=q_target, dq=np.zeros(NUM_JOINTS), kp=self.kp.copy(), kd=self.kd.copy(),
                             tau=np.zeros(NUM_JOINTS))
 
     def current_targets(self) -> ThreePoint:
         """The 3-point poses of the default pose (root frame); needs the G1 model (``g1=``)."""
-        if self.g1 is None:
-            raise ValueError("LearnedController.current_targets needs the G1 model: pass g1=build_model()")
-        import mujoco
-
         from chip_vla.layout import POINTS
 
-        d = mujoco.MjData(self.g1.model)
-        d.qpos[:] = self.g1.home_qpos
-        d.qpos[self.g1.joint_qpos] = self.default
-        mujoco.mj_kinematics(self.g1.model, d)
+        d = self._default_pose_data()
         Rr, pr = d.xmat[self.g1.root_body].reshape(3, 3), d.xpos[self.g1.root_body]
         pos = np.stack([Rr.T @ (d.site_xpos[self.g1.site(n)] - pr) for n in POINTS])
         rot = np.stack([Rr.T @ d.site_xmat[self.g1.site(n)].reshape(3, 3) for n in POINTS])
