@@ -20,6 +20,7 @@ from chip_vla.rotations import matrix_to_rot6d
 from chip_vla.runtime.control.types import MotorCommand, Proprio
 from chip_vla.runtime.errors import ChipRuntimeError
 from chip_vla.runtime.g1 import ASSIST_ANCHOR, ASSIST_WELD, G1Model
+from chip_vla.runtime.sim.coupled_step import step_coupled
 
 AssistMode = Literal["off", "walk", "hold"]
 
@@ -48,9 +49,16 @@ class BaseAssistConfig:
 
 
 class G1Sim:
-    """One simulated G1 in a scene."""
+    """One simulated G1 in a scene.
 
-    def __init__(self, g1: G1Model, assist: BaseAssistConfig | None = None):
+    ``coupling_impl``: ``"compiled"`` (default) runs the physics substeps with the arm coupling in a numba
+    kernel (:mod:`chip_vla.runtime.sim.coupled_step`); ``"python"`` is the reference loop.
+    """
+
+    def __init__(self, g1: G1Model, assist: BaseAssistConfig | None = None, coupling_impl: str = "compiled"):
+        if coupling_impl not in ("compiled", "python"):
+            raise ValueError(f"G1Sim coupling_impl must be 'compiled' or 'python', got {coupling_impl!r}")
+        self.coupling_impl = coupling_impl
         self.g1 = g1
         self.m = g1.model
         self.d = mujoco.MjData(self.m)
@@ -178,7 +186,12 @@ class G1Sim:
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps with the current motor command; raise on divergence."""
         self._apply_wrenches()
-        if self._coupling:
+        if self._coupling and self.coupling_impl == "compiled":
+            d = self.d
+            for idx, C, E, q0, dq0, qadr, dadr in self._coupling:  # one merged block
+                step_coupled(self.m._address, d._address, n, d.ctrl, self._ctrl0, idx.start, C, E, q0, dq0,
+                             d.qpos, d.qvel, qadr.start, dadr.start)
+        elif self._coupling:
             d = self.d
             for _ in range(n):
                 for idx, C, E, q0, dq0, qadr, dadr in self._coupling:
