@@ -14,8 +14,6 @@ normal) is erased. A hovering wiper (no contact, or less force) erases nothing.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import mujoco
 import numpy as np
 
@@ -73,13 +71,6 @@ def add_ink_geoms(body: mujoco.MjsBody, prefix: str, cells_uv: np.ndarray, cell_
                       contype=0, conaffinity=0, mass=0.0, density=0.0, group=1)
         names.append(name)
     return names
-
-
-@dataclass
-class EraseEvent:
-    time: float
-    erased: int
-    force_n: float
 
 
 class InkBoard:

@@ -38,12 +38,12 @@ class EpisodePreview:
 
     def add(self, env: TaskEnv, images: dict[str, np.ndarray], caption: str) -> None:
         """Add the current sim view (every ``every``-th call)."""
-        from chip_vla.runtime.sim.render import _resize_nearest, compose_frame
+        from chip_vla.runtime.sim.render import resize_nearest, compose_frame
 
         self._n += 1
         if (self._n - 1) % self.every or env.renderer is None:
             return
-        scene = _resize_nearest(env.renderer.scene(env.d), *self.scene_size)
+        scene = resize_nearest(env.renderer.scene(env.d), *self.scene_size)
         self._writer.write(compose_frame(scene, images.get("left"), images.get("right"), caption))
 
     @property

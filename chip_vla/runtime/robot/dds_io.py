@@ -97,11 +97,6 @@ class RawReader:
             raise DdsError(f"DDS take on {self.name!r} failed with code {ret}")
         return [data for data, info in ret if info.valid_data]
 
-    def take_latest(self) -> bytes | None:
-        got = self.take()
-        return got[-1] if got else None
-
-
 class DdsDomain:
     """A participant on ``domain_id`` over ``interface`` (None: let cyclonedds choose)."""
 

@@ -206,16 +206,3 @@ class G1Sim:
             self._bad_counts = counts
             raise SimulationError(f"simulation diverged at t={self.d.time:.3f} s (NaN/inf/huge values: "
                                   f"{', '.join(what) or 'state'}); the trial cannot continue")
-
-    def contact_force_on_body(self, body_ids: set[int]) -> float:
-        """Sum of normal contact forces [N] on geoms of the given bodies."""
-        total = 0.0
-        f6 = np.zeros(6)
-        for i in range(self.d.ncon):
-            c = self.d.contact[i]
-            b1 = self.m.geom_bodyid[c.geom1]
-            b2 = self.m.geom_bodyid[c.geom2]
-            if b1 in body_ids or b2 in body_ids:
-                mujoco.mj_contactForce(self.m, self.d, i, f6)
-                total += abs(f6[0])
-        return total

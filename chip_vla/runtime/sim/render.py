@@ -245,7 +245,7 @@ def process_renderer(g1: G1Model, stereo_size: tuple[int, int] | None = None,
 
 
 # ----------------------------------------------------------------------------- video
-def _resize_nearest(img: np.ndarray, h: int, w: int) -> np.ndarray:
+def resize_nearest(img: np.ndarray, h: int, w: int) -> np.ndarray:
     if img.shape[:2] == (h, w):
         return img
     import cv2
@@ -265,7 +265,7 @@ def compose_frame(scene: np.ndarray, left: np.ndarray | None = None, right: np.n
     if left is not None and right is not None:
         eh = H // 2
         ew = int(round(eh * left.shape[1] / left.shape[0]))
-        col = np.concatenate([_resize_nearest(left, eh, ew), _resize_nearest(right, H - eh, ew)], axis=0)
+        col = np.concatenate([resize_nearest(left, eh, ew), resize_nearest(right, H - eh, ew)], axis=0)
         parts.append(col)
     frame = np.ascontiguousarray(np.concatenate(parts, axis=1))
     if caption:
@@ -334,10 +334,3 @@ class Mp4Writer:
     def __exit__(self, *exc) -> None:
         self.close()
 
-
-def write_mp4(path: str | Path, frames, fps: float = 20.0) -> Path:
-    """Write an iterable of uint8 (H, W, 3) frames to ``path``."""
-    with Mp4Writer(path, fps) as w:
-        for f in frames:
-            w.write(f)
-    return Path(path)
