@@ -222,7 +222,7 @@ def test_failure_after_episodes_were_written_leaves_no_output(valid_v21: Path, t
         return committed[-1]
 
     monkeypatch.setattr(ingest_mod.DatasetRecorder, "end_episode", spy)
-    with pytest.raises(E.NonFiniteError, match="episode_000004.parquet: field 'action': row 2 col 0"):
+    with pytest.raises(E.NonFiniteError, match="episode_000004.parquet: field 'action': episode 4 frame 2 col 0"):
         ingest(src, tmp_path / "out")
     assert len(committed) == 4  # four episodes were fully written into the temporary folder ...
     assert not (tmp_path / "out").exists()  # ... and none of it is left

@@ -65,6 +65,46 @@ def _episode_meta_files(root: Path) -> list[Path]:
     return sorted((root / "meta/episodes").glob("chunk-*/file-*.parquet"), key=key)
 
 
+def _float_type(t: Any) -> Any:
+    import pyarrow as pa
+
+    if pa.types.is_list(t) or pa.types.is_large_list(t) or pa.types.is_fixed_size_list(t):
+        return pa.list_(_float_type(t.value_type))
+    return pa.float64() if (pa.types.is_integer(t) or pa.types.is_boolean(t) or pa.types.is_floating(t)) else t
+
+
+def unify_stats_types(tables: list[Any]) -> list[Any]:
+    """One schema for the per-episode metadata tables of a dataset, whatever each episode's length.
+
+    LeRobot 0.6.1 writes a 1-frame episode's ``stats/*/min`` and ``max`` in the feature's own
+    dtype (int64, bool) where longer episodes get float64, and no image statistics at all for
+    it. Differing ``stats/*`` columns are cast to float64 (which holds those ints and bools
+    exactly), and a column an episode lacks is added as nulls ("not computed"); the column
+    order is the last table's, then any the others add.
+    """
+    import pyarrow as pa
+
+    if len(tables) < 2:
+        return tables
+    names = list(dict.fromkeys(n for t in (tables[-1], *tables) for n in t.schema.names))
+    types: dict[str, Any] = {}
+    for name in names:
+        seen = {t.schema.field(name).type for t in tables if name in t.schema.names}
+        types[name] = _float_type(next(iter(seen))) if len(seen) > 1 and name.startswith("stats/") else next(iter(seen))
+    out = []
+    for t in tables:
+        cols = []
+        for name in names:
+            if name not in t.schema.names:
+                cols.append(pa.nulls(len(t), type=types[name]))
+            elif t.schema.field(name).type != types[name]:
+                cols.append(t.column(name).cast(types[name]))
+            else:
+                cols.append(t.column(name))
+        out.append(pa.table(cols, schema=pa.schema([pa.field(n, types[n]) for n in names])))
+    return out
+
+
 def consolidate_episode_meta(root: Path) -> tuple[str, list[Path]]:
     """Merge all ``meta/episodes`` files into the newest one (atomic replace); returns it and the old ones.
 
@@ -80,8 +120,7 @@ def consolidate_episode_meta(root: Path) -> tuple[str, list[Path]]:
     target = files[-1]
     if len(files) > 1:
         tables = [pq.read_table(f) for f in files]
-        names = tables[-1].schema.names
-        table = pa.concat_tables([t.select(names) for t in tables])
+        table = pa.concat_tables(unify_stats_types(tables))
         chunk, file = int(target.parent.name.split("-")[-1]), int(target.stem.split("-")[-1])
         for col, val in (("meta/episodes/chunk_index", chunk), ("meta/episodes/file_index", file)):
             i = table.schema.get_field_index(col)

@@ -35,6 +35,19 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
     return rows
 
 
+def load_modality_file(root: Path, features: dict[str, dict[str, Any]]) -> tuple[dict[str, Any] | None,
+                                                                                Modality | None]:
+    """``meta/modality.json`` of ``root`` as (raw dict, parsed), or (None, None) when there is none."""
+    modality_path = Path(root) / "meta/modality.json"
+    if not modality_path.exists():
+        return None, None
+    try:
+        d = json.loads(modality_path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as e:
+        raise FormatError(modality_path, "", f"cannot parse JSON ({e})", "Isaac-GR00T's modality.json") from None
+    return d, parse_modality(d, modality_path, features)
+
+
 class V21Reader(DatasetReader):
     """A LeRobot v2.0/v2.1 dataset folder (one parquet + one mp4 per camera per episode)."""
 
@@ -58,16 +71,7 @@ class V21Reader(DatasetReader):
         if sorted(tasks) != list(range(len(tasks))):
             raise FormatError(tasks_path, "task_index", f"indices are {sorted(tasks)[:10]}", "0, 1, ..., n-1")
         self.tasks = [tasks[i] for i in range(len(tasks))]
-        modality_path = self.root / "meta/modality.json"
-        if modality_path.exists():
-            try:
-                d = json.loads(modality_path.read_text(encoding="utf-8"))
-            except json.JSONDecodeError as e:
-                raise FormatError(modality_path, "", f"cannot parse JSON ({e})", "Isaac-GR00T's modality.json") from None
-            self.modality_info: Modality | None = parse_modality(d, modality_path, self.features)
-            self.modality = d
-        else:
-            self.modality_info = None
+        self.modality, self.modality_info = load_modality_file(self.root, self.features)
         eps_path = self.root / "meta/episodes.jsonl"
         seen: set[int] = set()
         for n, row in enumerate(read_jsonl(eps_path), 1):

@@ -42,6 +42,7 @@ from chip_vla import layout, rotations
 from chip_vla.data.errors import FormatError, MappingError, MissingFileError, RangeError, RotationTypeError
 from chip_vla.data.modality import EULER_ORDERS, ROTATION_DIMS, ROTATION_TYPES
 from chip_vla.data.reader import DatasetReader
+from chip_vla.data.validate import frame_label
 
 _TARGETS = {"state": {f.name: f for f in layout.STATE_FIELDS}, "action": {f.name: f for f in layout.ACTION_FIELDS}}
 _SPEC_KEYS = {"source", "slice", "index", "indices", "names", "constant", "rotation", "quat_order", "rot6d_layout",
@@ -103,7 +104,8 @@ class FieldSpec:
     rotation: str | None = None
     opts: dict[str, Any] = field(default_factory=dict)
 
-    def apply(self, cols: dict[str, np.ndarray], n: int, file: Path) -> np.ndarray:
+    def apply(self, cols: dict[str, np.ndarray], n: int, file: Path, episode: int | None = None) -> np.ndarray:
+        """(n, width) values of this target for one episode (``episode`` names it in errors)."""
         if self.constant is not None:
             return np.broadcast_to(self.constant, (n, self.width)).astype(np.float64)
         x = cols[self.column].reshape(n, -1)[:, self.indices].astype(np.float64)  # type: ignore[index]
@@ -112,14 +114,15 @@ class FieldSpec:
                 return to_rot6d(x, self.rotation, self.opts.get("quat_order", "wxyz"),
                                 self.opts.get("rot6d_layout", "rows"), self.opts.get("matrix_order", "row_major"))
             except rotations.RotationError as e:
-                raise RangeError(file, self.column or "", f"cannot decode {self.rotation} for {self.target} ({e})",
+                at = "" if episode is None else f" in episode {episode}"
+                raise RangeError(file, self.column or "", f"cannot decode {self.rotation} for {self.target}{at} ({e})",
                                  f"valid {self.rotation} rotations") from None
         x = x * np.asarray(self.opts.get("scale", 1.0)) + np.asarray(self.opts.get("offset", 0.0))
         conv = self.opts.get("convert")
         if conv == "stiffness_to_compliance":
             if np.any(x <= 0):
                 r = int(np.argwhere(x <= 0)[0][0])
-                raise RangeError(file, self.column or "", f"stiffness {x[r].tolist()} at row {r} (for {self.target})",
+                raise RangeError(file, self.column or "", f"stiffness {x[r].tolist()} at {frame_label(r, episode)} (for {self.target})",
                                  "a stiffness k > 0 N/m (inf = stiff)")
             x = 1.0 / x
         elif conv == "gripper_width":
@@ -149,15 +152,16 @@ class ResolvedMapping:
             cols.add(self.success[0])
         return sorted(cols)
 
-    def apply(self, cols: dict[str, np.ndarray], n: int, file: Path) -> dict[str, np.ndarray | bool]:
+    def apply(self, cols: dict[str, np.ndarray], n: int, file: Path,
+              episode: int | None = None) -> dict[str, np.ndarray | bool]:
         out: dict[str, Any] = {C.OBS_STATE: np.zeros((n, layout.STATE_DIM)), C.ACTION: np.zeros((n, layout.ACTION_DIM)),
                                C.CONTACT_FORCE: np.zeros((n, 2))}
         for f in self.fields:
             key = {"state": C.OBS_STATE, "action": C.ACTION, "contact_force": C.CONTACT_FORCE}[f.group]
             if f.group == "contact_force":
-                out[key][:] = f.apply(cols, n, file)
+                out[key][:] = f.apply(cols, n, file, episode)
             else:
-                out[key][:, _TARGETS[f.group][f.target].slice] = f.apply(cols, n, file)
+                out[key][:, _TARGETS[f.group][f.target].slice] = f.apply(cols, n, file, episode)
         if isinstance(self.success, tuple):
             col, reduce = self.success
             v = np.asarray(cols[col]).reshape(n, -1).astype(bool).any(axis=1)

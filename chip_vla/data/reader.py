@@ -188,7 +188,8 @@ class DatasetReader:
                                      f"shape {tuple(self.features[key]['shape'])} as declared in meta/info.json")
                 if np.issubdtype(a.dtype, np.floating):
                     names = self.features[key].get("names")
-                    check_finite(a.reshape(len(a), -1), ep.data_path, key, names if isinstance(names, list) else None)
+                    check_finite(a.reshape(len(a), -1), ep.data_path, key, names if isinstance(names, list) else None,
+                                 episode=ep.index)
             out[key] = a
         if validate:
             n = table.num_rows
@@ -197,7 +198,7 @@ class DatasetReader:
                                  f"{ep.length} rows as the episode metadata says")
             if "timestamp" in table.column_names:
                 check_timestamps(column_to_numpy(table.column("timestamp"), ep.data_path, "timestamp"),
-                                 self.fps, ep.data_path, tol_s=max(1e-3, 0.1 / self.fps))
+                                 self.fps, ep.data_path, tol_s=max(1e-3, 0.1 / self.fps), episode=ep.index)
         return out
 
     def read_frames(self, ep: EpisodeMeta, key: str, size: tuple[int, int] | None = None) -> np.ndarray:

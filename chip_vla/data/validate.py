@@ -14,44 +14,34 @@ import numpy as np
 from chip_vla import constants as C
 from chip_vla import layout
 from chip_vla.data.errors import (
-    EmptyEpisodeError,
     NonFiniteError,
     RangeError,
-    ShapeError,
     TimestampError,
 )
 
 _RANGE_TOL = 1e-6
 
 
+def frame_label(row: int, episode: int | None = None) -> str:
+    """``row 5``, or ``episode 3 frame 5`` when the array is one episode (row = frame index in it)."""
+    return f"row {row}" if episode is None else f"episode {episode} frame {row}"
+
+
 def _elem(names: Sequence[str] | None, col: int) -> str:
     return f" ({names[col]})" if names is not None and col < len(names) else ""
 
 
-def check_shape(arr: np.ndarray, width: int, file: str | Path, field: str) -> np.ndarray:
-    """``arr`` must be (T, width) numeric; returns it as float64."""
-    a = np.asarray(arr)
-    if a.ndim != 2 or a.shape[1] != width or not np.issubdtype(a.dtype, np.number):
-        raise ShapeError(file, field, f"has shape {a.shape} dtype {a.dtype}",
-                         f"a numeric array of shape (T, {width}) per episode")
-    return a.astype(np.float64, copy=False)
-
-
 def check_finite(arr: np.ndarray, file: str | Path, field: str, names: Sequence[str] | None = None,
-                 row_offset: int = 0) -> None:
+                 row_offset: int = 0, episode: int | None = None) -> None:
     bad = ~np.isfinite(arr)
     if bad.any():
         r, c = np.argwhere(bad.reshape(len(arr), -1))[0]
-        raise NonFiniteError(file, field, f"row {int(r) + row_offset} col {int(c)}{_elem(names, int(c))} is "
+        raise NonFiniteError(file, field, f"{frame_label(int(r) + row_offset, episode)} col {int(c)}{_elem(names, int(c))} is "
                              f"{arr.reshape(len(arr), -1)[r, c]}", "finite numbers (no NaN/inf)")
 
 
-def check_not_empty(length: int, file: str | Path, episode: int) -> None:
-    if length <= 0:
-        raise EmptyEpisodeError(file, f"episode {episode}", "has 0 frames", "at least 1 frame per episode")
-
-
-def check_action_ranges(action: np.ndarray, file: str | Path, field: str = C.ACTION, row_offset: int = 0) -> None:
+def check_action_ranges(action: np.ndarray, file: str | Path, field: str = C.ACTION, row_offset: int = 0,
+                        episode: int | None = None) -> None:
     """Compliance in [0, 0.05] m/N and hand closure in [0, 1] (physical ranges of DESIGN.md)."""
     checks = ((layout.ACTION_COMPLIANCE, layout.COMPLIANCE_MIN, layout.COMPLIANCE_MAX, "a compliance 1/k in "
                f"[{layout.COMPLIANCE_MIN}, {layout.COMPLIANCE_MAX}] m/N"),
@@ -62,12 +52,12 @@ def check_action_ranges(action: np.ndarray, file: str | Path, field: str = C.ACT
         if bad.any():
             r, c = np.argwhere(bad)[0]
             col = sl.start + int(c)
-            raise RangeError(file, field, f"row {int(r) + row_offset} col {col} ({layout.ACTION_NAMES[col]}) = "
+            raise RangeError(file, field, f"{frame_label(int(r) + row_offset, episode)} col {col} ({layout.ACTION_NAMES[col]}) = "
                              f"{block[r, c]:.6g}", what)
 
 
 def check_timestamps(ts: np.ndarray, fps: float, file: str | Path, tol_s: float = 1e-3,
-                     field: str = "timestamp") -> None:
+                     field: str = "timestamp", episode: int | None = None) -> None:
     """Strictly increasing, and on the 1/fps grid relative to the first (within ``tol_s``)."""
     ts = np.asarray(ts, dtype=np.float64).reshape(-1)
     if len(ts) < 2:
@@ -75,11 +65,11 @@ def check_timestamps(ts: np.ndarray, fps: float, file: str | Path, tol_s: float 
     d = np.diff(ts)
     if np.any(d <= 0):
         i = int(np.argmax(d <= 0))
-        raise TimestampError(file, field, f"not strictly increasing at row {i + 1} ({ts[i]:.6f} -> {ts[i + 1]:.6f})",
+        raise TimestampError(file, field, f"not strictly increasing at {frame_label(i + 1, episode)} ({ts[i]:.6f} -> {ts[i + 1]:.6f})",
                              "strictly increasing timestamps")
     grid = ts[0] + np.arange(len(ts)) / fps
     off = np.abs(ts - grid)
     if np.any(off > tol_s):
         i = int(np.argmax(off > tol_s))
-        raise TimestampError(file, field, f"row {i} is {ts[i]:.6f} s, {off[i] * 1e3:.2f} ms off the {fps} fps grid",
+        raise TimestampError(file, field, f"{frame_label(i, episode)} is {ts[i]:.6f} s, {off[i] * 1e3:.2f} ms off the {fps} fps grid",
                              f"timestamps k/{fps} s (tolerance {tol_s * 1e3:g} ms)")
