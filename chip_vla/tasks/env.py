@@ -1,7 +1,7 @@
 """One task episode in sim: the G1 + compliant controller + a seeded task scene, stepped at 20 Hz.
 
 :meth:`TaskEnv.step` takes one 35-float action (DESIGN.md) — the policy/dataset rate, 20 Hz — and
-runs ``substeps`` = 5 control periods of the 100 Hz loop, interpolating the 3-point targets
+runs ``substeps`` control periods (5 for the 100 Hz controller; derived from its ``control_dt``), interpolating the 3-point targets
 linearly (positions and rot6d, re-orthonormalised) from the previous action to this one; the
 compliance, closure and base commands apply from the first period. After every control period the
 grasp model, the ink eraser, the per-hand contact forces and the evaluator are updated.
@@ -19,10 +19,10 @@ import mujoco
 import numpy as np
 
 from chip_vla import layout
-from chip_vla.constants import FPS
 from chip_vla.runtime.control.controller import ControllerConfig, ImpedanceConfig
 from chip_vla.runtime.control.factory import ControllerChoice, make_controller
-from chip_vla.runtime.control.types import CommandError, ControlInput, blend
+from chip_vla.runtime.control.stepping import control_periods, run_policy_step
+from chip_vla.runtime.control.types import CommandError, ControlInput
 from chip_vla.runtime.g1 import G1ModelConfig, build_model
 from chip_vla.runtime.observation import Observation
 from chip_vla.runtime.sim.loop import SimControlLoop
@@ -57,7 +57,6 @@ class TaskEnv:
         self.controller_choice = controller or ControllerChoice()
         self.model_config = model_config or G1ModelConfig()
         self.render = render
-        self.substeps = int(round(100 / FPS))
         self.renderer = None
         self.scene: TaskScene | None = None
 
@@ -72,6 +71,7 @@ class TaskEnv:
         self.loop = SimControlLoop(self.g1, controller, assist=BaseAssistConfig(
             mode=spec.base_assist, timeconst=spec.base_assist_timeconst_s))  # type: ignore[arg-type]
         self.loop.reset(self.scene.initial_qpos(self.g1))
+        self.substeps = control_periods(self.loop.control_dt)  # control periods per 20 Hz action
         self.sim = self.loop.sim
         self.m, self.d = self.sim.m, self.sim.d
         m = self.m
@@ -190,8 +190,7 @@ class TaskEnv:
         prev = self._prev or cmd
         verdict = self.last_verdict
         try:
-            for i in range(1, self.substeps + 1):
-                self.loop.step(blend(prev, cmd, i / self.substeps))
+            for _ in run_policy_step(self.loop, prev, cmd):
                 self.control_steps += 1
                 self.grasp.update(cmd.hands)
                 if self.ink is not None:

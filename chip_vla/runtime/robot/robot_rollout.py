@@ -24,7 +24,8 @@ import numpy as np
 
 from chip_vla.constants import FPS
 from chip_vla.rotations import matrix_to_rot6d
-from chip_vla.runtime.control.types import ControlInput, blend
+from chip_vla.runtime.control.stepping import run_policy_step
+from chip_vla.runtime.control.types import ControlInput
 from chip_vla.runtime.observation import Observation
 from chip_vla.runtime.robot.cameras import CameraError, FrameSource
 
@@ -100,9 +101,8 @@ class RobotSession:
         """One 20 Hz action: 5 paced control steps, targets interpolated from the previous action."""
         cmd = ControlInput.from_action(np.asarray(action, np.float64))
         prev = self._prev or cmd
-        n = int(round(1.0 / (FPS * self.loop.control_dt)))
-        for i in range(1, n + 1):
-            self.loop.step(blend(prev, cmd, i / n))
+        for _ in run_policy_step(self.loop, prev, cmd):
+            pass
         self._prev = cmd
         self._closure = np.asarray(cmd.hands, float)
         self.steps += 1
