@@ -10,7 +10,8 @@ import json
 import numpy as np
 import pytest
 
-from chip_vla.app.cli_demo import DemoConfig, format_summary, run_compliance_demo
+from chip_vla.app.compliance_demo import DemoConfig, run_compliance_demo
+from chip_vla.app.compliance_report import format_summary
 
 TINY = DemoConfig(hands=("left", "right"), compliances=(0.0, 0.02), forces=(5.0,), signs=(1, -1),
                   settle_s=0.6, push_s=1.2, avg_s=0.3, recover_s=0.2, video_pushes=1, fps=10.0,
