@@ -1,4 +1,9 @@
-"""One figure with the learning curves of several runs: ``python -m chip_vla.chip.curves runs/chip out.png``."""
+"""One figure with the learning curves of several runs: ``python -m chip_vla.chip.curves runs/chip out.png``.
+
+``root/<mode>/curve.json`` are PPO runs (reward, 3-point error); ``root/distill_<mode>/curve.json`` are
+distillation runs (:mod:`chip_vla.chip.distill`: action error against the Hooke teacher, 3-point error
+and the probe grid's Hooke slope). ``--distill`` plots the latter.
+"""
 
 from __future__ import annotations
 
@@ -41,9 +46,43 @@ def plot_runs(root: str | Path, out: str | Path, smooth: int = 20) -> Path:
     return out
 
 
+def plot_distill_runs(root: str | Path, out: str | Path) -> Path:
+    """Teacher-action error, 3-point error and probe slope against env steps for ``root/distill_<mode>``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.4))
+    for mode in MODES:
+        f = Path(root) / f"distill_{mode}" / "curve.json"
+        if not f.exists():
+            continue
+        c = json.loads(f.read_text())
+        x = np.array([r["env_steps"] for r in c]) / 1e6
+        ax[0].semilogy(x, [r["fresh_mse"] for r in c], label=mode)
+        ax[1].plot(x, [100 * r["point_err_m"] for r in c], label=mode)
+        pr = [r for r in c if "probe_slope" in r]
+        ax[2].plot([r["env_steps"] / 1e6 for r in pr], [r["probe_slope"] for r in pr], "o-", label=mode)
+    ax[0].set_ylabel("student action MSE vs teacher (fresh data)")
+    ax[1].set_ylabel("3-point error vs reference [cm]")
+    ax[2].set_ylabel("Hooke slope, probe grid (1 = Hooke)")
+    ax[2].axhline(1.0, color="k", lw=0.5)
+    for a in ax:
+        a.set_xlabel("env steps [M]")
+        a.legend()
+    fig.suptitle("CHIP upper body: DAgger from the Hooke oracle on 2 shared CPU cores")
+    fig.tight_layout()
+    out = Path(out)
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
+
+
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("root")
-    ap.add_argument("out")
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("root", help="folder of run directories (runs/chip)")
+    ap.add_argument("out", help="PNG to write")
+    ap.add_argument("--distill", action="store_true", help="plot the distill_<mode> runs")
     a = ap.parse_args()
-    print(plot_runs(a.root, a.out))
+    print(plot_distill_runs(a.root, a.out) if a.distill else plot_runs(a.root, a.out))

@@ -97,9 +97,11 @@ class ActorCritic(nn.Module):
         std = self.log_std.exp().clamp(*self.std_bounds)
         return torch.distributions.Normal(self.act_mean(obs), std.expand(obs.shape[0], -1))
 
-    def update_normalizers(self, obs: torch.Tensor, extra: torch.Tensor) -> None:
+    def update_normalizers(self, obs: torch.Tensor, extra: torch.Tensor, actor: bool = True) -> None:
+        """Update the running statistics (``actor=False``: the critic's only, e.g. for a warm-started actor)."""
         a = self.actor_in(obs)
-        self.actor_norm.update(a)
+        if actor:
+            self.actor_norm.update(a)
         self.critic_norm.update(torch.cat([a, extra], 1))
 
 

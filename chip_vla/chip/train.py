@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from chip_vla.chip.distill import probe_slope
 from chip_vla.chip.env import CRITIC_EXTRA, MODES, ChipEnv, EnvConfig
 from chip_vla.chip.ppo import ActorCritic, PPOConfig, RolloutBuffer, ppo_update
 
@@ -34,6 +35,8 @@ class TrainConfig:
     minutes: float = 25.0  # wall-clock budget of one invocation [min]
     save_every: int = 25  # iterations between checkpoints
     seed: int = 0
+    probe_every: int = 100  # iterations between Hooke-slope probes (chip_vla.chip.distill.probe_slope; 0: never)
+    init: str | None = None  # checkpoint whose actor (+ its input normaliser, frozen) starts the run; fresh critic
 
 
 @dataclass
@@ -83,6 +86,8 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool = True) -> TrainResu
     torch.manual_seed(cfg.seed)
     env = ChipEnv(dataclasses.replace(cfg.env, seed=cfg.seed))
     p = cfg.ppo
+    if cfg.init:  # the warm start's widths for both networks
+        p = dataclasses.replace(p, hidden=tuple(policy_from_checkpoint(cfg.init)[1]["ppo"]["hidden"]))
     ac = ActorCritic(critic_extra=CRITIC_EXTRA, hidden=p.hidden, init_std=p.init_std, std_bounds=p.std_bounds)
     opt = torch.optim.Adam(ac.parameters(), lr=p.lr)
     it, env_steps, curve = 0, 0, []
@@ -108,7 +113,12 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool = True) -> TrainResu
     gen = torch.Generator().manual_seed(cfg.seed + it)
     obs = torch.as_tensor(env.observe())
     extra = torch.as_tensor(env.critic_extra)
-    if it == 0:
+    if it == 0 and cfg.init:
+        start, _ = policy_from_checkpoint(cfg.init)
+        ac.actor.load_state_dict(start.actor.state_dict())
+        ac.actor_norm.load_state_dict(start.actor_norm.state_dict())
+        ac.update_normalizers(obs, extra, actor=False)
+    elif it == 0:
         ac.update_normalizers(obs, extra)
     t0 = time.time()
     bar = None
@@ -139,11 +149,13 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool = True) -> TrainResu
             buf.compute_gae(ac.value(obs, extra), p.gamma, p.lam)
         stats = ppo_update(ac, opt, buf, p, gen)
         # normalisers move between iterations only, so the stored action means stay exact in the update
-        ac.update_normalizers(buf.obs.reshape(T * E, -1), buf.extra.reshape(T * E, -1))
+        ac.update_normalizers(buf.obs.reshape(T * E, -1), buf.extra.reshape(T * E, -1), actor=not cfg.init)
         it += 1
         env_steps += T * E
         curve.append({"iteration": it, "env_steps": env_steps, "reward": rew_sum / T, "point_err_m": err_sum / T,
-                      "std": float(ac.log_std.detach().exp().mean()), **stats})
+                      "std": float(ac.log_std.detach().exp().clamp(*ac.std_bounds).mean()), **stats})
+        if cfg.probe_every and it % cfg.probe_every == 0:
+            curve[-1].update(probe_slope(ac))
         if it % cfg.save_every == 0:
             save()
         now = time.time()
@@ -166,12 +178,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--num-envs", type=int, default=64)
     ap.add_argument("--steps-per-env", type=int, default=64)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--init", help="start the actor from this checkpoint (e.g. a distill run's ckpt.pt); "
+                                   "fresh critic, the actor's input normaliser kept frozen")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     cfg = TrainConfig(env=EnvConfig(num_envs=a.num_envs, mode=a.mode),
                       ppo=PPOConfig(steps_per_env=a.steps_per_env), iterations=a.iterations, minutes=a.minutes,
-                      seed=a.seed)
+                      seed=a.seed, init=a.init)
     r = train(cfg, a.out, progress=not a.no_progress)
     print(json.dumps({"mode": a.mode, "iterations": r.iterations, "env_steps": r.env_steps,
                       "wall_s": round(r.wall_s, 1), "final": r.curve[-1] if r.curve else None}))
