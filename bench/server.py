@@ -113,7 +113,8 @@ def receiver(domain: int, seconds: float) -> None:
 
 def dds_bench(seconds: float, trials: int, controller: bool = False) -> dict:
     from chip_vla.runtime.control.types import BaseCommand, ControlInput, MotorCommand
-    from chip_vla.runtime.robot.robot_dds import DDSRobot, RobotConfig, RobotControlLoop
+    from chip_vla.runtime.robot.control_loop import RobotControlLoop
+    from chip_vla.runtime.robot.robot_dds import DDSRobot, RobotConfig
 
     domain = 200 + os.getpid() % 30
     total = 2.0 + seconds + trials * 0.6 + 2.0 + (40.0 if controller else 0.0)

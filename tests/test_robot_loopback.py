@@ -12,7 +12,8 @@ pytest.importorskip("unitree_sdk2py")
 pytest.importorskip("cyclonedds")
 
 from chip_vla.runtime import dds_messages as dm  # noqa: E402
-from chip_vla.runtime.robot.robot_dds import DDSRobot, MotorLimits, RobotConfig, RobotControlLoop  # noqa: E402
+from chip_vla.runtime.robot.control_loop import RobotControlLoop  # noqa: E402
+from chip_vla.runtime.robot.robot_dds import DDSRobot, MotorLimits, RobotConfig  # noqa: E402
 from chip_vla.runtime.robot.sim_robot import SimRobotConfig, start_sim_robot  # noqa: E402
 from chip_vla.runtime.robot.watchdog import WatchdogConfig  # noqa: E402
 

@@ -240,7 +240,7 @@ def test_signal_triggers_estop():
     import os
     import signal
 
-    from chip_vla.runtime.robot.robot_dds import estop_on_signals
+    from chip_vla.runtime.robot.control_loop import estop_on_signals
 
     robot, tr, clock = make_robot()
     previous = estop_on_signals(robot, (signal.SIGUSR1,))

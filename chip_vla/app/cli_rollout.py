@@ -57,7 +57,8 @@ def run_dds(args: argparse.Namespace) -> int:
     from chip_vla.runtime.control.motor_limits import MotorLimits
     from chip_vla.runtime.g1 import build_model
     from chip_vla.runtime.robot.cameras import CameraError
-    from chip_vla.runtime.robot.robot_dds import DDSRobot, RobotConfig, estop_on_signals
+    from chip_vla.runtime.robot.control_loop import estop_on_signals
+    from chip_vla.runtime.robot.robot_dds import DDSRobot, RobotConfig
     from chip_vla.runtime.robot.robot_rollout import RobotSession, open_camera, run_robot_rollout
     from chip_vla.runtime.rollout import RolloutError, check_schema
     from chip_vla.tasks import TaskError, load_task

@@ -47,7 +47,7 @@ from chip_vla.runtime.control.motor_limits import (
     MotorLimits,
     evaluate_command,
 )
-from chip_vla.runtime.control.types import ControlInput, MotorCommand, Proprio
+from chip_vla.runtime.control.types import MotorCommand, Proprio
 from chip_vla.runtime.errors import ChipRuntimeError
 from chip_vla.runtime.robot import dds_messages as dm
 from chip_vla.runtime.robot.robot_transport import (
@@ -60,8 +60,8 @@ from chip_vla.runtime.robot.robot_transport import (
 from chip_vla.runtime.robot.watchdog import Clock, EStop, Watchdog, WatchdogConfig
 
 __all__ = ["DDSRobot", "DdsTransport", "DryRunTransport", "Evaluated", "G1_EFFORT", "G1_JOINT_RANGE",
-           "LowLevelTransport", "MemoryTransport", "MotorLimits", "RobotConfig", "RobotControlLoop", "RobotError",
-           "RobotStats", "TransportError", "estop_on_signals", "evaluate_command", "proprio_from_lowstate"]
+           "LowLevelTransport", "MemoryTransport", "MotorLimits", "RobotConfig", "RobotError",
+           "RobotStats", "TransportError", "evaluate_command", "proprio_from_lowstate"]
 
 RobotMode = str  # 'no_state' | 'waiting' | 'active' | 'damping' | 'estop'
 
@@ -348,55 +348,15 @@ def proprio_from_lowstate(rec: np.ndarray, odom: tuple[np.ndarray, np.ndarray] |
                    base_angvel=imu["gyroscope"].astype(float), time=t)
 
 
-class RobotControlLoop:
-    """A LocalController driving a :class:`DDSRobot` at the control rate (the counterpart of SimControlLoop)."""
+def __getattr__(name: str):
+    """``RobotControlLoop`` and ``estop_on_signals`` moved to :mod:`chip_vla.runtime.robot.control_loop`
+    (0.2); the old import path works for one release."""
+    if name in ("RobotControlLoop", "estop_on_signals"):
+        import warnings
 
-    def __init__(self, robot: DDSRobot, controller, control_dt: float | None = None) -> None:
-        self.robot = robot
-        self.controller = controller
-        cfg = getattr(controller, "cfg", None)
-        self.control_dt = control_dt or float(getattr(cfg, "control_dt", 0.01))
-        self.last_command: MotorCommand | None = None
-        self._next_t: float | None = None
-        self.late_steps = 0
+        from chip_vla.runtime.robot import control_loop
 
-    def reset(self, timeout_s: float = 5.0) -> Proprio:
-        pr = self.robot.wait_for_state(timeout_s)
-        self.controller.reset(pr)
-        self._next_t = None
-        return pr
-
-    def step(self, cmd: ControlInput, pace: bool = True) -> MotorCommand:
-        """One control step on the newest state; sleeps to the next control tick when ``pace``."""
-        pr = self.robot.proprio()
-        if pr is None:
-            raise RobotError("no robot state: call reset() first")
-        mc = self.controller.step(cmd, pr)
-        self.robot.apply(mc)
-        self.last_command = mc
-        if pace:
-            now = time.monotonic()
-            self._next_t = (self._next_t or now) + self.control_dt
-            delay = self._next_t - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                self.late_steps += 1
-                self._next_t = time.monotonic()
-        return mc
-
-
-def estop_on_signals(robot: DDSRobot, signals: tuple[int, ...] | None = None) -> dict[int, object]:
-    """Make the given signals (default SIGINT, SIGTERM) trigger the robot's e-stop instead of killing the process.
-
-    The publisher thread keeps sending damping after the signal, which is what the motors need; the
-    caller decides when to stop the process. Returns the previous handlers (for ``signal.signal``).
-    Call from the main thread.
-    """
-    import signal
-
-    signals = signals or (signal.SIGINT, signal.SIGTERM)
-    previous = {}
-    for sig in signals:
-        previous[sig] = signal.signal(sig, lambda s, _f: robot.estop(f"signal {signal.Signals(s).name}"))
-    return previous
+        warnings.warn(f"chip_vla.runtime.robot.robot_dds.{name} moved to chip_vla.runtime.robot.control_loop",
+                      DeprecationWarning, stacklevel=2)
+        return getattr(control_loop, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

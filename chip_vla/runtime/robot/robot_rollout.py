@@ -54,7 +54,7 @@ class RobotSession:
     """A task's instruction and defaults + the robot, its controller loop and cameras (see module doc)."""
 
     def __init__(self, robot, controller, camera: FrameSource, spec, camera_timeout_s: float = 0.5) -> None:
-        from chip_vla.runtime.robot.robot_dds import RobotControlLoop
+        from chip_vla.runtime.robot.control_loop import RobotControlLoop
 
         self.robot = robot
         self.loop = RobotControlLoop(robot, controller)
