@@ -49,8 +49,10 @@ class Contacts:
     def force_on_bodies(self, bodies: Collection[int]) -> float:
         """Sum of the normal forces of contacts that involve any of ``bodies`` [N]."""
         bo = _ids(bodies)
-        # summed in contact order, as a running total would be (bit-identical to the per-contact loop)
-        return float(sum(self.normal_force_n[np.isin(self.body1, bo) | np.isin(self.body2, bo)].tolist(), 0.0))
+        total = 0.0  # a running total in contact order (not sum(): Python 3.12 compensates float sums)
+        for f in self.normal_force_n[np.isin(self.body1, bo) | np.isin(self.body2, bo)].tolist():
+            total += f
+        return total
 
 
 def _ids(x: int | Collection[int]) -> np.ndarray:
