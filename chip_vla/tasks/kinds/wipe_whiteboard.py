@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from chip_vla.tasks.contacts import Contacts
-from chip_vla.tasks.expert_wipe import WipeWhiteboardExpert
+from chip_vla.tasks.expert_whiteboard import WipeWhiteboardExpert
 from chip_vla.tasks.kind import KindMonitor, TaskKind, register_kind
 from chip_vla.tasks.props import geom_id
 from chip_vla.tasks.scenes import WipeWhiteboardScene
