@@ -30,6 +30,7 @@ import hashlib
 import json
 import logging
 import tempfile
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -105,8 +106,11 @@ class _Encoder:
             with tempfile.TemporaryDirectory() as d:
                 path = Path(d) / "encoder.onnx"
                 x = torch.zeros(1, 3, cfg.image_size, cfg.image_size)
-                torch.onnx.export(self.torch, (x,), str(path), input_names=["x"], output_names=["tokens"],
-                                  dynamic_axes={"x": {0: "n"}, "tokens": {0: "n"}}, opset_version=17, dynamo=False)
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", category=DeprecationWarning)  # the legacy exporter
+                    torch.onnx.export(self.torch, (x,), str(path), input_names=["x"], output_names=["tokens"],
+                                      dynamic_axes={"x": {0: "n"}, "tokens": {0: "n"}}, opset_version=17,
+                                      dynamo=False)
                 opts = ort.SessionOptions()
                 opts.intra_op_num_threads = 1
                 opts.inter_op_num_threads = 1
