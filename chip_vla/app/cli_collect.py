@@ -12,6 +12,7 @@ sequence). Library: :class:`chip_vla.tasks.sim_source.TaskEpisodeSource` +
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 
 from chip_vla.runtime.executor import add_executor_arguments
@@ -27,6 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--keep-failures", action="store_true",
                    help="keep failed episodes (flagged in episode_success); default: drop them and try the next seed")
     p.add_argument("--resume", action="store_true", help="continue an interrupted recording in --out")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace --out if chip_vla wrote it: the new dataset is recorded beside it and swapped in "
+                        "when complete (a kill keeps the old one); any other folder is refused untouched")
     p.add_argument("--seed", type=int, default=0, help="seed of the first attempt (attempt a uses seed + a)")
     p.add_argument("--image-size", type=int, nargs=2, default=(128, 128), metavar=("H", "W"),
                    help="head-camera image size recorded [px]")
@@ -54,6 +58,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.episodes < 1 or args.workers < 1:
         print("chip-vla collect: --episodes and --workers must be >= 1", file=sys.stderr)
+        return 2
+    if args.overwrite and args.resume:
+        print("chip-vla collect: --overwrite and --resume exclude each other (replace, or continue)", file=sys.stderr)
         return 2
     try:
         task = load_task(args.task)
@@ -86,20 +93,28 @@ def run(args: argparse.Namespace) -> int:
             bar.set_postfix_str(f"seed {spec.seed}: {'ok' if res.success else res.info.get('failure_mode')} "
                                 f"({stats['ok']} ok / {stats['failed']} failed)")
 
+    from chip_vla.data.atomic import atomic_output_dir
+
     try:
-        s = record_episodes(source, args.out, args.episodes, cfg, resume=args.resume,
-                            workers=executor.slots if executor else 1, executor=executor, on_episode=on_episode)
+        with (atomic_output_dir(args.out, overwrite=True, kind="dataset") if args.overwrite
+              else contextlib.nullcontext(args.out)) as where:
+            s = record_episodes(source, where, args.episodes, cfg, resume=args.resume,
+                                workers=executor.slots if executor else 1, executor=executor, on_episode=on_episode)
     except DataError as e:
         print(f"chip-vla collect: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        if args.overwrite:
+            print(f"\nchip-vla collect: interrupted; {args.out} is unchanged (the replacement was discarded)",
+                  file=sys.stderr)
+            return 130
         print(f"\nchip-vla collect: interrupted; the committed episodes in {args.out} are kept — "
               f"rerun with --resume to continue", file=sys.stderr)
         return 130
     finally:
         if bar is not None:
             bar.close()
-    print(f"{s.root}: {s.episodes} episodes ({s.written} written now, {s.attempts} attempts, "
+    print(f"{args.out}: {s.episodes} episodes ({s.written} written now, {s.attempts} attempts, "
           f"{s.failures_dropped} failed attempts dropped), {s.frames_written} frames in {s.elapsed_s:.0f} s "
           f"({s.record_fps:.0f} frames/s); assists: base {task.base_assist}, grasp weld "
           f"{'on' if task.grasp.assist else 'off'}")

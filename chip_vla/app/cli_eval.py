@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from chip_vla.app.policy_args import (
     add_controller_arguments,
@@ -32,7 +33,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=1,
                    help="parallel workers, one sim each (with --executor ray and no --ray-address: the CPUs of the "
                         "one-machine cluster)")
-    p.add_argument("--out", required=True, help="output directory (eval_info.json, eval_summary.png, videos/)")
+    p.add_argument("--out", required=True, help="output directory (eval_info.json, eval_summary.png, videos/); "
+                   "must be new or empty")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace --out if chip_vla wrote it: the new evaluation is written beside it and swapped in "
+                        "when finished (a kill keeps the old one); any other folder is refused untouched")
     p.add_argument("--video", action="store_true", help="one mp4 per trial (scene view + both head cameras)")
     p.add_argument("--rrd", action="store_true", help="one rerun recording per trial (targets, 1/k, contact forces)")
     p.add_argument("--time-limit", type=float, default=None, help="override the task's time limit [s]")
@@ -43,6 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from chip_vla.data.atomic import output_dir
     from chip_vla.errors import ChipVlaError
     from chip_vla.runtime.executor import ExecutorSpec
     from chip_vla.tasks import load_task
@@ -55,9 +61,16 @@ def run(args: argparse.Namespace) -> int:
         task = load_task(args.task)
         policy = policy_spec_from_args(args)
         executor = ExecutorSpec(kind=args.executor, workers=args.workers, ray_address=args.ray_address)
-        info = run_eval(task, policy, trials=args.trials, seed=args.seed, workers=args.workers, out_dir=args.out,
-                        video=args.video, progress=not args.no_progress, time_limit_s=args.time_limit, rrd=args.rrd,
-                        executor=executor, controller=controller_choice_from_args(args))
+        controller = controller_choice_from_args(args)
+        with output_dir(args.out, overwrite=args.overwrite, kind="eval") as where:
+            info = run_eval(task, policy, trials=args.trials, seed=args.seed, workers=args.workers, out_dir=where,
+                            video=args.video, progress=not args.no_progress, time_limit_s=args.time_limit,
+                            rrd=args.rrd, executor=executor, controller=controller)
+            if where != Path(args.out).absolute():  # paths in eval_info.json name the sibling that becomes --out
+                info_file = where / "eval_info.json"
+                if info_file.is_file():
+                    info_file.write_text(info_file.read_text(encoding="utf-8").replace(str(where), str(
+                        Path(args.out).absolute())), encoding="utf-8")
     except (ChipVlaError, ValueError) as e:  # all raised before the first trial
         print(f"chip-vla eval: {e}", file=sys.stderr)
         return 2

@@ -29,6 +29,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, default=None, help="YAML with optional preset, model, train sections")
     p.add_argument("--preset", choices=("cpu", "gpu"), default=None, help="size preset (when --config has none)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from checkpoints/last")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the run in --out if chip_vla wrote it: the new run is trained beside it and swapped "
+                        "in when finished (a kill keeps the old run); any other folder is refused untouched")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None)
     p.add_argument("--num-workers", type=int, default=None, help="DataLoader worker processes")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads per process (0: one per core)")
@@ -62,17 +65,35 @@ def build_run_config(args: argparse.Namespace):
     return dataclasses.replace(run, train=train)
 
 
+def _run_dir(args: argparse.Namespace):
+    """Where the run is written: --out itself, or (--overwrite of a chip_vla run) a sibling swapped in at the end."""
+    import contextlib
+
+    from chip_vla.data.atomic import output_dir
+
+    if args.resume or int(os.environ.get("WORLD_SIZE", "1")) > 1:  # resume in place; ranks share --out as is
+        return contextlib.nullcontext(args.out)
+    return output_dir(args.out, overwrite=args.overwrite, kind="run")
+
+
 def run(args: argparse.Namespace) -> int:
-    from chip_vla.model.errors import ModelError
+    from chip_vla.errors import ChipVlaError
     from chip_vla.train.data_bridge import load_training_data
     from chip_vla.train.training import finetune
 
+    if args.overwrite and (args.resume or int(os.environ.get("WORLD_SIZE", "1")) > 1):
+        print("chip-vla finetune: --overwrite needs a single process and no --resume", file=sys.stderr)
+        return 2
     try:
         run_cfg = build_run_config(args)
         data = load_training_data(args.dataset, run_cfg.model, run_cfg.train, cache_dir=args.cache_dir,
                                   rebuild_cache=getattr(args, "rebuild_cache", False), progress=not args.no_progress)
-        result = finetune(args.out, data, run_cfg, resume=args.resume, progress=not args.no_progress)
-    except ModelError as e:
+        with _run_dir(args) as where:
+            result = finetune(where, data, run_cfg, resume=args.resume, progress=not args.no_progress)
+        if Path(where) != Path(args.out):  # trained in the sibling that became --out
+            result = dataclasses.replace(result, run_dir=Path(args.out),
+                                         checkpoint=Path(args.out) / Path(result.checkpoint).relative_to(where))
+    except ChipVlaError as e:
         print(f"chip-vla finetune: error: {e}", file=sys.stderr)
         return 2
     if int(os.environ.get("RANK", "0")) == 0:  # one summary line under accelerate launch / torchrun

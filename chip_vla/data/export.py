@@ -97,7 +97,7 @@ def export_v21(src: Path | str, out: Path | str, *, video_codec: str = "h264", c
     episodes_rows, ep_stats_rows = [], []
     tasks: list[str] = []
     index = 0
-    with atomic_output_dir(out, overwrite=overwrite) as tmp:
+    with atomic_output_dir(out, overwrite=overwrite, kind="export") as tmp:
         for new_idx, ep in enumerate(reader.episodes):
             cols = reader.read_columns(ep, [*numeric, "task_index", *([C.EPISODE_SUCCESS] if has_success else [])])
             check_action_ranges(cols[C.ACTION], ep.data_path)
