@@ -36,11 +36,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import torch
 
 from chip_vla.chip.env import CRITIC_EXTRA, MODES, ChipEnv, EnvConfig
-from chip_vla.chip.oracle import teacher_actions
+from chip_vla.chip.oracle import OracleConfig, teacher_actions, teacher_actions_ik
 from chip_vla.chip.perturbation import displacement_curriculum
 from chip_vla.chip.ppo import ActorCritic
 
@@ -51,6 +52,7 @@ class DistillConfig:
 
     env: EnvConfig = field(default_factory=EnvConfig)
     hidden: tuple[int, ...] = (512, 256, 128)  # actor (and later critic) MLP widths
+    compliance_head: bool = True  # the bilinear 1/k term of ActorCritic (False: a plain MLP)
     steps_per_env: int = 32  # env steps per env per iteration
     buffer_size: int = 150_000  # ring buffer of (actor input, teacher action) samples
     batch_size: int = 1024
@@ -61,6 +63,8 @@ class DistillConfig:
     norm_iters: int = 40  # iterations that update the (fresh) input normaliser
     curriculum: tuple[float, float, int] = (0.05, 0.15, 150)  # d_max start, end [m], iterations
     probe_every: int = 25  # iterations between slope probes (0: never)
+    teacher: str = "reference"  # "reference": q_d = the reference joints | "ik": IK from the current joints
+    ik_iters: int = 3  # "ik": DLS iterations per label
     iterations: int = 100_000  # cap on the total
     minutes: float = 20.0  # wall-clock budget of one invocation [min]
     save_every: int = 10
@@ -113,13 +117,13 @@ def distill(cfg: DistillConfig, out: str | Path, progress: bool = True) -> list[
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed + 7)
     env = ChipEnv(dataclasses.replace(cfg.env, seed=cfg.seed))
-    ac = ActorCritic(critic_extra=CRITIC_EXTRA, hidden=cfg.hidden, init_std=0.3)
-    opt = torch.optim.Adam(ac.actor.parameters(), lr=cfg.lr)
+    ac = ActorCritic(critic_extra=CRITIC_EXTRA, hidden=cfg.hidden, init_std=0.3, compliance_head=cfg.compliance_head)
+    opt = torch.optim.Adam(ac.actor_parameters(), lr=cfg.lr)
     it, env_steps, curve = 0, 0, []
     ck_path = out / "ckpt.pt"
     cfg_dict = dataclasses.asdict(cfg)
     # the keys policy_from_checkpoint reads, so export / PPO treat this like a PPO checkpoint
-    cfg_dict["ppo"] = {"hidden": list(cfg.hidden), "init_std": 0.3}
+    cfg_dict["ppo"] = {"hidden": list(cfg.hidden), "init_std": 0.3, "compliance_head": cfg.compliance_head}
     if ck_path.exists():
         ck = torch.load(ck_path, map_location="cpu", weights_only=True)
         ac.load_state_dict(ck["model"])
@@ -136,6 +140,7 @@ def distill(cfg: DistillConfig, out: str | Path, progress: bool = True) -> list[
         plot_distill_curve(curve, out / "curve.png", f"{cfg.env.mode}: DAgger from the Hooke oracle")
 
     E, T, D = env.E, cfg.steps_per_env, int(ac.idx.numel())
+    scratch, ik_cfg = mujoco.MjData(env.ub.model), OracleConfig(ik_iters=cfg.ik_iters)
     buf_x = torch.zeros(cfg.buffer_size, D)
     buf_y = torch.zeros(cfg.buffer_size, 17)
     n_buf, head = 0, 0
@@ -154,8 +159,11 @@ def distill(cfg: DistillConfig, out: str | Path, progress: bool = True) -> list[
         beta = 0.0 if resumed else max(0.0, 1.0 - it / max(cfg.beta_iters, 1))
         xs, ys, err_sum = [], [], 0.0
         for _ in range(T):
-            q_ref, dq_ref, _, _ = env.reference_frame(1)
-            a_t = teacher_actions(env.ub, env.data, q_ref, dq_ref, env.force_next)  # (E, 17) privileged
+            q_ref, dq_ref, pos_ref, rot_ref = env.reference_frame(1)
+            if cfg.teacher == "ik":
+                a_t = teacher_actions_ik(env.ub, env.data, scratch, pos_ref, rot_ref, dq_ref, env.force_next, ik_cfg)
+            else:
+                a_t = teacher_actions(env.ub, env.data, q_ref, dq_ref, env.force_next)  # (E, 17) privileged
             obs_t = torch.as_tensor(obs)
             with torch.no_grad():
                 a_s = ac.act_mean(obs_t).numpy()
@@ -173,14 +181,14 @@ def distill(cfg: DistillConfig, out: str | Path, progress: bool = True) -> list[
         head = int(idx[-1]) + 1
         n_buf = min(cfg.buffer_size, n_buf + x.shape[0])
         with torch.no_grad():  # the student's error on the fresh batch, before this iteration's update
-            fresh = float(((ac.actor(ac.actor_norm(x)) - y) ** 2).mean())
+            fresh = float(((ac.mean_from_input(x) - y) ** 2).mean())
         loss_sum = 0.0
         for _ in range(cfg.grad_steps):
             b = torch.randint(0, n_buf, (cfg.batch_size,))
-            loss = ((ac.actor(ac.actor_norm(buf_x[b])) - buf_y[b]) ** 2).mean()
+            loss = ((ac.mean_from_input(buf_x[b]) - buf_y[b]) ** 2).mean()
             opt.zero_grad()
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(ac.actor.parameters(), 1.0)
+            torch.nn.utils.clip_grad_norm_(ac.actor_parameters(), 1.0)
             opt.step()
             loss_sum += float(loss.detach())
         it += 1
@@ -213,11 +221,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--iterations", type=int, default=100_000, help="cap on the total iterations")
     ap.add_argument("--num-envs", type=int, default=64)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--plain-mlp", action="store_true", help="no bilinear 1/k term in the actor")
+    ap.add_argument("--teacher", choices=("reference", "ik"), default="reference",
+                    help="the label's joint goal: IK from the current joints (ik) or the reference joints")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     cfg = DistillConfig(env=EnvConfig(num_envs=a.num_envs, mode=a.mode), iterations=a.iterations,
-                        minutes=a.minutes, seed=a.seed)
+                        minutes=a.minutes, seed=a.seed, teacher=a.teacher, compliance_head=not a.plain_mlp)
     curve = distill(cfg, a.out, progress=not a.no_progress)
     print(json.dumps({"mode": a.mode, "final": curve[-1] if curve else None}))
     return 0

@@ -114,6 +114,20 @@ def teacher_actions(ub: UpperBody, datas: list[mujoco.MjData], q_goal: np.ndarra
     return out
 
 
+def teacher_actions_ik(ub: UpperBody, datas: list[mujoco.MjData], scratch: mujoco.MjData, pos_goal: np.ndarray,
+                       rot_goal: np.ndarray, dq_goal: np.ndarray, f_world: np.ndarray, cfg: OracleConfig
+                       ) -> np.ndarray:
+    """Like :func:`teacher_actions`, with ``q_d`` from IK to the 3-point goal (E, 3, 3) / (E, 3, 3, 3) started at
+    each env's **current** joints: the label resolves the arms' redundancy (elbow swivel) from the state the
+    student sees, not from the reference's joints, which the 3-point goal does not determine."""
+    out = np.empty((len(datas), 17))
+    for i, d in enumerate(datas):
+        mujoco.mj_forward(ub.model, d)
+        q_d = solve_ik(ub, scratch, d.qpos[ub.qpos_adr], pos_goal[i], rot_goal[i], cfg)
+        out[i] = target_to_action(ub, pd_target(ub, d, q_d, dq_goal[i], f_world[i], cfg.damping_lead))
+    return out
+
+
 class HookeOracle:
     """The ceiling controller of the bench: IK to ``g + c R^T f`` with the **true** force, through SONIC's PD.
 

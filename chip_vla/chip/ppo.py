@@ -72,7 +72,8 @@ class ActorCritic(nn.Module):
     """Gaussian actor (17 upper-body actions) and privileged critic over the SONIC observation."""
 
     def __init__(self, num_actions: int = 17, critic_extra: int = 15, hidden: tuple[int, ...] = (256, 128),
-                 init_std: float = 1.0, std_bounds: tuple[float, float] = (1e-3, 10.0)) -> None:
+                 init_std: float = 1.0, std_bounds: tuple[float, float] = (1e-3, 10.0),
+                 compliance_head: bool = False) -> None:
         super().__init__()
         self.register_buffer("idx", torch.as_tensor(actor_indices(), dtype=torch.long))
         n_in = int(self.idx.numel())
@@ -83,12 +84,32 @@ class ActorCritic(nn.Module):
         self.log_std = nn.Parameter(torch.full((num_actions,), float(np.log(init_std))))
         self.hidden = hidden
         self.std_bounds = std_bounds
+        # optional bilinear compliance term: mean = base(z) + sum_h (1/k)_h / 0.05 * head_h(z). Hooke's law makes the
+        # target shift linear in 1/k for a given state and force, so the net need not learn the product itself
+        self.compliance_head = mlp([n_in, *hidden, 2 * num_actions]) if compliance_head else None
+        sl = ObsLayout().offsets()["compliance"]
+        self.comp_pos = int(np.flatnonzero(actor_indices() == sl.start)[0])  # where 10 (1/k)_left sits in actor_in
 
     def actor_in(self, obs: torch.Tensor) -> torch.Tensor:
         return obs[:, self.idx]  # (B, 533)
 
     def act_mean(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.actor(self.actor_norm(self.actor_in(obs)))  # (B, 17)
+        return self.mean_from_input(self.actor_in(obs))  # (B, 17)
+
+    def mean_from_input(self, x: torch.Tensor) -> torch.Tensor:
+        """Action mean (B, 17) from the gathered actor input (B, 533)."""
+        z = self.actor_norm(x)
+        mean = self.actor(z)
+        if self.compliance_head is not None:
+            c = x[:, self.comp_pos:self.comp_pos + 2] / (10.0 * 0.05)  # (B, 2) 1/k / 0.05 in [0, 1]
+            h = self.compliance_head(z).view(-1, 2, mean.shape[-1])
+            mean = mean + (c[:, :, None] * h).sum(1)
+        return mean
+
+    def actor_parameters(self) -> list[nn.Parameter]:
+        """The actor's trainable weights (without the std and the critic)."""
+        ps = list(self.actor.parameters())
+        return ps + (list(self.compliance_head.parameters()) if self.compliance_head is not None else [])
 
     def value(self, obs: torch.Tensor, extra: torch.Tensor) -> torch.Tensor:
         return self.critic(self.critic_norm(torch.cat([self.actor_in(obs), extra], 1))).squeeze(-1)  # (B,)

@@ -52,7 +52,8 @@ def policy_from_checkpoint(path: str | Path) -> tuple[ActorCritic, dict]:
     ck = torch.load(path, map_location="cpu", weights_only=True)
     config = json.loads(ck["config"]) if isinstance(ck["config"], str) else ck["config"]
     ppo = config["ppo"]
-    ac = ActorCritic(critic_extra=CRITIC_EXTRA, hidden=tuple(ppo["hidden"]), init_std=ppo["init_std"])
+    ac = ActorCritic(critic_extra=CRITIC_EXTRA, hidden=tuple(ppo["hidden"]), init_std=ppo["init_std"],
+                     compliance_head=bool(ppo.get("compliance_head", False)))
     ac.load_state_dict(ck["model"])
     return ac.eval(), config
 
@@ -86,9 +87,13 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool = True) -> TrainResu
     torch.manual_seed(cfg.seed)
     env = ChipEnv(dataclasses.replace(cfg.env, seed=cfg.seed))
     p = cfg.ppo
-    if cfg.init:  # the warm start's widths for both networks
-        p = dataclasses.replace(p, hidden=tuple(policy_from_checkpoint(cfg.init)[1]["ppo"]["hidden"]))
-    ac = ActorCritic(critic_extra=CRITIC_EXTRA, hidden=p.hidden, init_std=p.init_std, std_bounds=p.std_bounds)
+    head = False
+    if cfg.init:  # the warm start's widths (for both networks) and actor head
+        init_ppo = policy_from_checkpoint(cfg.init)[1]["ppo"]
+        p = dataclasses.replace(p, hidden=tuple(init_ppo["hidden"]))
+        head = bool(init_ppo.get("compliance_head", False))
+    ac = ActorCritic(critic_extra=CRITIC_EXTRA, hidden=p.hidden, init_std=p.init_std, std_bounds=p.std_bounds,
+                     compliance_head=head)
     opt = torch.optim.Adam(ac.parameters(), lr=p.lr)
     it, env_steps, curve = 0, 0, []
     ck_path = out / "ckpt.pt"
@@ -97,7 +102,8 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool = True) -> TrainResu
         ac.load_state_dict(ck["model"])
         opt.load_state_dict(ck["opt"])
         it, env_steps, curve = ck["iteration"], ck["env_steps"], ck["curve"]
-    cfg_dict = dataclasses.asdict(cfg)
+    cfg_dict = dataclasses.asdict(dataclasses.replace(cfg, ppo=p))
+    cfg_dict["ppo"]["compliance_head"] = head
     (out / "config.json").write_text(json.dumps(cfg_dict, indent=1))
 
     def save() -> None:
@@ -117,6 +123,8 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool = True) -> TrainResu
         start, _ = policy_from_checkpoint(cfg.init)
         ac.actor.load_state_dict(start.actor.state_dict())
         ac.actor_norm.load_state_dict(start.actor_norm.state_dict())
+        if start.compliance_head is not None:
+            ac.compliance_head.load_state_dict(start.compliance_head.state_dict())
         ac.update_normalizers(obs, extra, actor=False)
     elif it == 0:
         ac.update_normalizers(obs, extra)
