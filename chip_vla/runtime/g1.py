@@ -19,7 +19,6 @@ Collision filtering: robot geoms use ``contype=2, conaffinity=1`` and world/prop
 from __future__ import annotations
 
 import functools
-import hashlib
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -30,6 +29,7 @@ import numpy as np
 
 from chip_vla.layout import JOINT_NAMES
 from chip_vla.runtime.errors import ChipRuntimeError
+from chip_vla.runtime.mesh_cache import decimated_mesh_dir
 
 # ----------------------------------------------------------------------------- 3-point sites
 # Offsets of SONIC/CHIP (GR00T-WholeBodyControl, gear_sonic motion command), body frame [m].
@@ -220,43 +220,6 @@ class G1ModelConfig:
             raise G1ModelError(f"G1ModelConfig.foot_collision must be 'full' or 'outline', got {self.foot_collision!r}")
         if self.visual_max_faces is not None and self.visual_max_faces < 100:
             raise G1ModelError(f"G1ModelConfig.visual_max_faces must be >= 100 or None, got {self.visual_max_faces}")
-
-
-def _cache_dir() -> Path:
-    root = os.environ.get("CHIP_VLA_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "chip_vla")
-    return Path(root)
-
-
-def decimated_mesh_dir(src_dir: Path, max_faces: int) -> Path:
-    """Decimate every STL in ``src_dir`` to <= ``max_faces`` faces once; cache as binary STL."""
-    import trimesh
-
-    key = hashlib.sha1(f"{src_dir.resolve()}:{max_faces}:v1".encode()).hexdigest()[:12]
-    out = _cache_dir() / f"g1_meshes_{max_faces}_{key}"
-    done = out / ".done"
-    if done.exists():
-        return out
-    import fast_simplification
-
-    tmp = out.with_name(out.name + f".tmp{os.getpid()}")
-    tmp.mkdir(parents=True, exist_ok=True)
-    for f in sorted(src_dir.iterdir()):
-        if f.suffix.lower() != ".stl":
-            continue
-        mesh = trimesh.load(f, force="mesh")
-        if len(mesh.faces) > max_faces:
-            v, fc = fast_simplification.simplify(np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces),
-                                                 target_reduction=1.0 - max_faces / len(mesh.faces))
-            mesh = trimesh.Trimesh(v, fc, process=False)
-        mesh.export(tmp / f.name, file_type="stl")
-    (tmp / ".done").touch()
-    try:
-        tmp.rename(out)
-    except OSError:  # another process won the race
-        import shutil
-
-        shutil.rmtree(tmp, ignore_errors=True)
-    return out
 
 
 @dataclass
