@@ -11,7 +11,11 @@ Cost on this 2-core CPU (measured figures in README): recording runs at about re
 fine-tuning the CPU preset ~1 s/step at batch 64, an evaluation trial up to 120 s of sim time.
 
 Usage: ``python scripts/full_scale.py --tasks box_lift,hold_and_wipe,wipe_whiteboard --demos 25,50,100
-[--steps 3000] [--out runs/full] [--ablations]``.
+[--steps 3000] [--out runs/full] [--ablations] [--executor ray [--ray-address auto|HOST:PORT]]``.
+
+``--executor ray``: the tasks' chains run concurrently (one driver thread per task), and their
+collection and evaluation episodes go to one Ray cluster (started here, or ``--ray-address``);
+fine-tuning stays a separate job per point, in the driver (docs/scale.md).
 """
 
 from __future__ import annotations
@@ -28,12 +32,12 @@ sys.path.insert(0, str(REPO))
 PAPER = {"wipe_whiteboard": (60, 400), "hold_and_wipe": (80, 200), "box_lift": (90, 200)}  # % success, demos
 
 
-def grow_demos(task: str, n: int, out: Path, workers: int) -> Path:
+def grow_demos(task: str, n: int, out: Path, workers: int, executor=None) -> Path:
     """The first ``n`` successful demos of ``task`` (recorded once, shared), snapshotted for this point."""
     from chip_vla.app.pipeline import PipelineConfig, _collect
 
     shared = out / task
-    _collect(PipelineConfig(task=task, demos=n, workers=workers), shared)
+    _collect(PipelineConfig(task=task, demos=n, workers=workers, executor=executor), shared)
     snap = out / task / f"n{n}" / "data"
     if not snap.exists():
         snap.parent.mkdir(parents=True, exist_ok=True)
@@ -71,6 +75,35 @@ def results_table(out: Path) -> list[str]:
     return lines
 
 
+def run_task(task: str, a: argparse.Namespace, out: Path, executor) -> dict:
+    """Every demo count of one task (ascending), and its ablations; the figures of its finished points."""
+    from chip_vla.app.pipeline import EVAL_SEED, PipelineConfig, run_pipeline
+
+    figures = {}
+    for n in sorted(int(x) for x in a.demos.split(",")):
+        point = grow_demos(task, n, out, a.workers, executor)
+        cfg = PipelineConfig(task=task, demos=n, train_steps=a.steps, batch_size=a.batch_size,
+                             eval_trials=a.trials, eval_seed=EVAL_SEED, workers=a.workers, video=False,
+                             executor=executor)
+        r = run_pipeline(cfg, point)
+        e = r["eval"]
+        figures[f"success_{task}_n{n}"] = e["pc_success"]
+        if a.ablations and task == "box_lift":
+            from chip_vla.tasks import load_task
+            from chip_vla.tasks.evaluate import run_eval
+            from chip_vla.tasks.policy import PolicySpec
+
+            for name, comp in (("stiff", (0.0, 0.0)), ("compliant", (0.05, 0.05))):
+                if (point / f"eval_{name}" / "eval_info.json").exists():  # done by an earlier run
+                    continue
+                info = run_eval(load_task(task), PolicySpec(kind="checkpoint", checkpoint=str(point / "run"),
+                                                            compliance=comp, runtime="onnx"),
+                                trials=a.trials, seed=EVAL_SEED, workers=a.workers,
+                                out_dir=point / f"eval_{name}", plot=False, executor=executor)
+                figures[f"success_{task}_n{n}_{name}"] = info.aggregated.pc_success
+    return figures
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", default="box_lift,hold_and_wipe,wipe_whiteboard")
@@ -81,32 +114,33 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default=str(REPO / "runs" / "full"))
     ap.add_argument("--ablations", action="store_true", help="box_lift compliance overrides (stiff, most compliant)")
+    ap.add_argument("--executor", choices=("local", "ray"), default="local",
+                    help="ray: the tasks concurrently, collect/eval episodes on a Ray cluster (docs/scale.md)")
+    ap.add_argument("--ray-address", default=None, help="with --executor ray: 'auto' or HEAD:PORT of a running cluster")
     a = ap.parse_args()
-    from chip_vla.app.pipeline import EVAL_SEED, PipelineConfig, run_pipeline
+    from chip_vla.runtime.executor import ExecutorSpec
 
     out = Path(a.out)
-    figures = {}
-    for task in a.tasks.split(","):
-        for n in sorted(int(x) for x in a.demos.split(",")):
-            point = grow_demos(task, n, out, a.workers)
-            cfg = PipelineConfig(task=task, demos=n, train_steps=a.steps, batch_size=a.batch_size,
-                                 eval_trials=a.trials, eval_seed=EVAL_SEED, workers=a.workers, video=False)
-            r = run_pipeline(cfg, point)
-            e = r["eval"]
-            figures[f"success_{task}_n{n}"] = e["pc_success"]
-            if a.ablations and task == "box_lift":
-                from chip_vla.tasks import load_task
-                from chip_vla.tasks.evaluate import run_eval
-                from chip_vla.tasks.policy import PolicySpec
+    spec = None
+    if a.executor == "ray":
+        spec = ExecutorSpec(kind="ray", workers=a.workers, ray_address=a.ray_address)
+        holder = spec.make()  # one cluster for every thread; the executors the stages make share it
+    tasks = a.tasks.split(",")
+    try:
+        if spec is None:
+            figures = {}
+            for task in tasks:
+                figures.update(run_task(task, a, out, None))
+        else:
+            import concurrent.futures as cf
 
-                for name, comp in (("stiff", (0.0, 0.0)), ("compliant", (0.05, 0.05))):
-                    if (point / f"eval_{name}" / "eval_info.json").exists():  # done by an earlier run
-                        continue
-                    info = run_eval(load_task(task), PolicySpec(kind="checkpoint", checkpoint=str(point / "run"),
-                                                                compliance=comp, runtime="onnx"),
-                                    trials=a.trials, seed=EVAL_SEED, workers=a.workers,
-                                    out_dir=point / f"eval_{name}", plot=False)
-                    figures[f"success_{task}_n{n}_{name}"] = info.aggregated.pc_success
+            with cf.ThreadPoolExecutor(max_workers=len(tasks)) as pool:
+                figures = {}
+                for f in [pool.submit(run_task, task, a, out, spec) for task in tasks]:
+                    figures.update(f.result())
+    finally:
+        if spec is not None:
+            holder.close()
     lines = results_table(out)
     (out / "results.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

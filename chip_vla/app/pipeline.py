@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from chip_vla.errors import ChipVlaError
+from chip_vla.runtime.executor import ExecutorSpec
 
 EVAL_SEED = 1000  # evaluation seeds start here; demonstrations use 0, 1, ...
 
@@ -43,6 +44,8 @@ class PipelineConfig:
     time_limit_s: float | None = None  # None: the task's (120 s)
     keep_failures: bool = False  # keep failed demonstrations too (smoke runs with short time limits)
     workers: int = 2  # sim worker processes for collect and eval
+    # where collect / eval episodes run (chip_vla.runtime.executor.ExecutorSpec; None: a local pool of `workers`)
+    executor: ExecutorSpec | None = None
     # fine-tune intra-op threads. 1: on a busy 2-core machine torch's 2 spinning threads made a step 3.2x slower
     # and burn 3.5x the CPU (bench/train.py, batch 32, load 7.4-8.6: 3.6 vs 11.6 s/step); 0 = one per core
     torch_threads: int = 1
@@ -98,8 +101,9 @@ def _collect(cfg: PipelineConfig, out: Path) -> dict[str, Any]:
             bar.set_postfix_str(f"seed {spec.seed} {'ok' if res.success else res.info.get('failure_mode')}")
 
     try:
-        s = record_episodes(src, root, cfg.demos, rcfg, resume=root.exists(), workers=cfg.workers,
-                            on_episode=on_episode)
+        ex = cfg.executor.make() if cfg.executor is not None else None
+        s = record_episodes(src, root, cfg.demos, rcfg, resume=root.exists(), workers=ex.slots if ex else cfg.workers,
+                            executor=ex, on_episode=on_episode)
     finally:
         if bar is not None:
             bar.close()
@@ -169,7 +173,7 @@ def run_pipeline(cfg: PipelineConfig, out: str | Path) -> dict[str, Any]:
     policy = PolicySpec(kind="checkpoint", checkpoint=str(out / "run"), runtime=cfg.eval_runtime)
     info = run_eval(task, policy, trials=cfg.eval_trials,
                     seed=cfg.eval_seed, workers=cfg.workers, out_dir=out / "eval", video=cfg.video,
-                    progress=cfg.progress, time_limit_s=cfg.time_limit_s)
+                    progress=cfg.progress, time_limit_s=cfg.time_limit_s, executor=cfg.executor)
     walls["eval_s"] = round(time.perf_counter() - t2, 1)
     t3 = time.perf_counter()
     _log("4/4 compliance per phase: policy vs demonstrator on the held-out demonstrations")
