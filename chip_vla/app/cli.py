@@ -33,6 +33,7 @@ COMMANDS: dict[str, str] = {
     # runtime
     "eval": "chip_vla.app.cli_eval",
     "rollout": "chip_vla.app.cli_rollout",
+    "collab": "chip_vla.app.cli_collab",
     # robot / servers
     "sim-robot": "chip_vla.app.cli_sim_robot",
     "serve": "chip_vla.app.cli_serve",

@@ -19,6 +19,7 @@ from typing import Literal
 import mujoco
 import numpy as np
 
+from chip_vla.rotations import yaw_matrix
 from chip_vla.runtime.sim.g1 import WORLD_CONAFFINITY, WORLD_CONTYPE, Scene, add_static_box
 from chip_vla.tasks.errors import TaskError
 
@@ -54,8 +55,7 @@ class CollabObject:
 
     # ---------------------------------------------------------------- geometry (world frame)
     def _R(self) -> np.ndarray:
-        c, s = np.cos(self.yaw), np.sin(self.yaw)
-        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return yaw_matrix(self.yaw)
 
     def to_local(self, p_w: np.ndarray) -> np.ndarray:
         return (np.asarray(p_w, float) - np.asarray(self.pos)) @ self._R()
@@ -115,9 +115,10 @@ def get_object(name: str) -> CollabObject:
 class CollabScene(Scene):
     """Adds the object (free body) on its pedestal (static, narrower than the object) to the world."""
 
-    def __init__(self, obj: CollabObject, pedestal_half: float = 0.08):
+    def __init__(self, obj: CollabObject, pedestal_half: float = 0.08, transport_m: float = 0.0):
         self.obj = obj
         self.pedestal_half = pedestal_half
+        self.transport_m = transport_m  # > 0: a destination pedestal this far along world +y [m]
 
     def support_top(self) -> float:
         """Height of the pedestal's top [m]: the object's bottom (box), or where a sphere's cradle begins."""
@@ -127,17 +128,23 @@ class CollabScene(Scene):
         r = o.half[0]
         return o.centre_height - float(np.sqrt(r * r - (CRADLE_FRACTION * r) ** 2))
 
-    def populate(self, spec: mujoco.MjSpec) -> None:
+    def _support(self, spec: mujoco.MjSpec, name: str, x: float, y: float) -> None:
         o = self.obj
         top = self.support_top()
-        add_static_box(spec, PEDESTAL_BODY, (self.pedestal_half, self.pedestal_half, top / 2), (o.pos[0], o.pos[1], top / 2),
+        add_static_box(spec, name, (self.pedestal_half, self.pedestal_half, top / 2), (x, y, top / 2),
                        rgba=(0.45, 0.45, 0.5, 1))
         if o.shape == "sphere":  # a square cradle: the sphere rests on four inner edges (it would roll off a flat top)
             a, t = CRADLE_FRACTION * o.half[0], 0.01
             for k, (dx, dy) in enumerate(((1, 0), (-1, 0), (0, 1), (0, -1))):
                 size = (t, a + 2 * t, t) if dx else (a + 2 * t, t, t)
-                add_static_box(spec, f"{PEDESTAL_BODY}_cradle{k}", size,
-                               (o.pos[0] + dx * (a + t), o.pos[1] + dy * (a + t), top - t), rgba=(0.45, 0.45, 0.5, 1))
+                add_static_box(spec, f"{name}_cradle{k}", size, (x + dx * (a + t), y + dy * (a + t), top - t),
+                               rgba=(0.45, 0.45, 0.5, 1))
+
+    def populate(self, spec: mujoco.MjSpec) -> None:
+        o = self.obj
+        self._support(spec, PEDESTAL_BODY, o.pos[0], o.pos[1])
+        if self.transport_m > 0:
+            self._support(spec, f"{PEDESTAL_BODY}_dest", o.pos[0], o.pos[1] + self.transport_m)
         body = spec.worldbody.add_body(name=OBJECT_BODY, pos=list(o.pos),
                                        quat=[np.cos(o.yaw / 2), 0.0, 0.0, np.sin(o.yaw / 2)])
         body.add_freejoint(name=f"{OBJECT_BODY}_free")

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
+from chip_vla.rotations import yaw_matrix
 from chip_vla.tasks.collab.objects import CollabObject
 from chip_vla.tasks.errors import TaskError
 
@@ -105,11 +106,6 @@ class GraspPlan:
                 "knee_clearance_m": round(self.knee_clearance, 3), "reach_slack_m": round(self.reach_slack, 3)}
 
 
-def _rz(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def _tangent_basis(n: np.ndarray) -> np.ndarray:
     a = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
     t1 = np.cross(n, a)
@@ -155,7 +151,7 @@ class _Problem:
     def __init__(self, obj: CollabObject, cfg: GraspConfig, geo: RobotGeometry):
         self.obj, self.cfg, self.geo = obj, cfg, geo
         self.f = cfg.squeeze_force(geo.hand_radius)
-        self.Ro = _rz(obj.yaw)
+        self.Ro = yaw_matrix(obj.yaw)
 
     def robot_pose(self, x: np.ndarray, i: int) -> tuple[np.ndarray, float]:
         sgn = -1.0 if i == 0 else 1.0
@@ -174,7 +170,7 @@ class _Problem:
         return np.array(pts), np.array(nrm)
 
     def _world(self, xy: np.ndarray, yaw: float, p_r) -> np.ndarray:
-        return np.array([xy[0], xy[1], self.geo.pelvis_height]) + _rz(yaw) @ np.asarray(p_r, float)
+        return np.array([xy[0], xy[1], self.geo.pelvis_height]) + yaw_matrix(yaw) @ np.asarray(p_r, float)
 
     def reach_slack(self, x: np.ndarray) -> np.ndarray:
         pts, nrm = self.contacts(x)
@@ -202,7 +198,7 @@ class _Problem:
         out = []
         for i in range(2):
             _, yaw = self.robot_pose(x, i)
-            left = _rz(yaw)[:, 1]
+            left = yaw_matrix(yaw)[:, 1]
             out.append(float((pts[2 * i] - pts[2 * i + 1]) @ left) - self.cfg.hand_gap)
         return np.array(out)
 
