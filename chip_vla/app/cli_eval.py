@@ -18,6 +18,7 @@ from pathlib import Path
 from chip_vla.app.policy_args import (
     add_controller_arguments,
     add_policy_arguments,
+    add_trial_output_arguments,
     controller_choice_from_args,
     policy_spec_from_args,
 )
@@ -38,10 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="replace --out if chip_vla wrote it: the new evaluation is written beside it and swapped in "
                         "when finished (a kill keeps the old one); any other folder is refused untouched")
-    p.add_argument("--video", action="store_true", help="one mp4 per trial (scene view + both head cameras)")
-    p.add_argument("--rrd", action="store_true", help="one rerun recording per trial (targets, 1/k, contact forces)")
-    p.add_argument("--time-limit", type=float, default=None, help="override the task's time limit [s]")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_trial_output_arguments(p)
     add_policy_arguments(p)
     add_controller_arguments(p)
     add_executor_arguments(p)

@@ -22,6 +22,7 @@ import sys
 from chip_vla.app.policy_args import (
     add_controller_arguments,
     add_policy_arguments,
+    add_trial_output_arguments,
     controller_choice_from_args,
     policy_spec_from_args,
 )
@@ -33,10 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", required=True, help="task id (a file chip_vla/tasks/specs/<id>.toml)")
     p.add_argument("--seed", type=int, default=1000, help="trial seed (demos use 0, 1, ...; evaluate on >= 1000)")
     p.add_argument("--out", default=None, help="output directory (default runs/rollout_<task>_seed<S>)")
-    p.add_argument("--video", action="store_true", help="mp4: scene view + both head cameras, captions")
-    p.add_argument("--rrd", action="store_true", help="rerun recording: cameras, targets, compliance, contact forces")
-    p.add_argument("--time-limit", type=float, default=None, help="override the task's time limit [s]")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_trial_output_arguments(p)
     add_policy_arguments(p)
     add_controller_arguments(p)
     r = p.add_argument_group("robot (--robot dds)")

@@ -62,3 +62,11 @@ def add_controller_arguments(p: argparse.ArgumentParser) -> None:
 def controller_choice_from_args(args: argparse.Namespace) -> ControllerChoice:
     """The :class:`ControllerChoice` of ``--controller`` / ``--controller-onnx``."""
     return ControllerChoice(kind=args.controller, onnx=args.controller_onnx)
+
+
+def add_trial_output_arguments(p: argparse.ArgumentParser) -> None:
+    """--video / --rrd / --time-limit / --no-progress of a sim trial (chip-vla eval and rollout)."""
+    p.add_argument("--video", action="store_true", help="mp4 per trial: scene view + both head cameras, captions")
+    p.add_argument("--rrd", action="store_true", help="rerun recording per trial: targets, 1/k, contact forces")
+    p.add_argument("--time-limit", type=float, default=None, help="override the task's time limit [s]")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
