@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -24,8 +25,13 @@ def test_built_wheel_runs_an_expert_trial(tmp_path):
     env = {**os.environ, "PIP_NO_INDEX": "1", "PIP_DISABLE_PIP_VERSION_CHECK": "1"}
     env.pop("PYTHONPATH", None)
     env.pop("CHIP_VLA_TASKS_DIR", None)
+    src = tmp_path / "src"  # a copy: the build must not leave build/ or *.egg-info in the checkout
+    src.mkdir()
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy2(ROOT / name, src / name)
+    shutil.copytree(ROOT / "chip_vla", src / "chip_vla", ignore=shutil.ignore_patterns("__pycache__"))
     subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w",
-                    str(wheels), str(ROOT)], check=True, env=env, cwd=tmp_path, timeout=240)
+                    str(wheels), str(src)], check=True, env=env, cwd=tmp_path, timeout=240)
     wheel = next(wheels.glob("chip_vla-*.whl"))
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=60)
