@@ -13,10 +13,15 @@ Prints a table, then ends with ONE JSON line (the last line of stdout) with the 
   seeded smooth random 3-point trajectories, assist off;
 * ``stand_falls`` (random arm motion, assist off), ``squat_min_height_m`` (assist off), turn 90 deg and
   walk 1 m (assist 'walk');
-* ``controller_step_ms`` (mean wall time of ``ModelBasedController.step`` alone), ``sim_rtf``
+* ``controller_step_ms`` (mean wall time of ``ModelBasedController.step`` alone, the default compiled
+  implementation) and ``controller_step_ms_python`` (the Python reference, ``ControllerConfig(impl="python")``)
+  measured on the same recorded inputs, the two calls interleaved step by step so that both see the
+  same machine load; their ratio ``controller_step_speedup`` (and the same from CPU time); ``sim_rtf``
   (physics + controller, one process, no rendering, sim s / wall s over a standing run with arm
-  motion), ``stereo_render_fps`` (left+right pairs per second at the default resolution, decimated
-  meshes) and ``stereo_render_fps_full_mesh`` (``G1ModelConfig(visual_max_faces=None)``).
+  motion; ``sim_rtf_python`` with the reference controller and the Python coupling loop),
+  ``stereo_render_fps`` (left+right 128 px pairs per second of the ``hold_and_wipe`` scene, seed 0,
+  decimated meshes), ``stereo_render_fps_bare`` (the robot alone) and ``stereo_render_fps_full_mesh``
+  (the robot alone, ``G1ModelConfig(visual_max_faces=None)``).
 
 The measured experiments run in 2 worker processes; the timing figures are measured afterwards in
 the main process with the workers gone (other load on the machine still counts: the load average is
@@ -54,8 +59,9 @@ TARGETS = {  # figure: (comparison, bound) — issue 2
     "squat_min_height_m": ("<=", 0.55),
     "stand_falls": ("<=", 0),
     "controller_step_ms": ("<=", 0.5),
+    "controller_step_speedup": (">=", 2.5),
     "sim_rtf": (">=", 10.0),
-    "stereo_render_fps": (">=", 30.0),
+    "stereo_render_fps": (">=", 40.0),
 }
 
 
@@ -177,19 +183,27 @@ def _run(job) -> dict:
 
 
 # ----------------------------------------------------------------------------- timing (main process)
-def time_controller(g1, seconds: float) -> dict:
-    """Standing with smooth random arm motion (assist off): controller.step alone, and sim RTF."""
-    from chip_vla.runtime import experiments as ex
-    from chip_vla.runtime.control.types import ControlInput, ThreePoint
+def time_controller(g1, seconds: float, impl: str = "compiled") -> dict:
+    """Standing with smooth random arm motion (assist off): controller.step alone, and sim RTF.
 
-    loop = ex.make_loop(g1, "off")
+    impl "python": the reference controller and the Python per-substep coupling loop."""
+    from chip_vla.runtime import experiments as ex
+    from chip_vla.runtime.control.controller import ControllerConfig
+    from chip_vla.runtime.control.types import ControlInput, ThreePoint
+    from chip_vla.runtime.sim.loop import SimControlLoop
+
+    loop = SimControlLoop(g1, controller_config=ControllerConfig(impl=impl))
+    loop.sim.coupling_impl = impl
+    loop.reset()
     hold = loop.hold_input()
     ctrl = loop.controller
     step_times: list[float] = []
     step_cpu: list[float] = []
+    proprios: list = []
     inner = ctrl.step
 
     def timed_step(cmd, pr):
+        proprios.append(pr)
         t, c = time.perf_counter(), time.thread_time()
         out = inner(cmd, pr)
         step_times.append(time.perf_counter() - t)
@@ -214,17 +228,52 @@ def time_controller(g1, seconds: float) -> dict:
             "controller_step_cpu_ms": float(np.mean(step_cpu[5:]) * 1e3), "sim_rtf_cpu": sim / cpu,
             "sim_rtf": sim / wall, "rtf_sim_s": sim, "rtf_wall_s": wall, "control_dt_s": loop.control_dt,
             "physics_dt_s": float(g1.model.opt.timestep), "fell": bool(ex.fallen(loop)),
-            "assists": dict(loop.sim.assists)}
+            "assists": dict(loop.sim.assists), "inputs": list(zip(cmds, proprios, strict=True))}
 
 
-def time_render(g1, n_pairs: int) -> dict:
+def time_step_interleaved(g1, inputs, repeats: int = 3) -> dict:
+    """The compiled and the Python controller fed the same recorded (command, proprio) sequence, their
+    calls alternating step by step (so machine load hits both alike): mean wall / CPU ms per step each."""
+    from chip_vla.runtime.control.controller import ControllerConfig, ModelBasedController
+
+    ctrls = {impl: ModelBasedController(g1, ControllerConfig(impl=impl)) for impl in ("compiled", "python")}
+    wall = {k: [] for k in ctrls}
+    cpu = {k: [] for k in ctrls}
+    for _ in range(repeats):
+        for c in ctrls.values():
+            c.reset(inputs[0][1])
+        for i, (cmd, pr) in enumerate(inputs):
+            for k, c in ctrls.items():
+                t, tc = time.perf_counter(), time.thread_time()
+                c.step(cmd, pr)
+                if i >= 5:
+                    wall[k].append(time.perf_counter() - t)
+                    cpu[k].append(time.thread_time() - tc)
+    ms = {k: 1e3 * float(np.mean(v)) for k, v in wall.items()}
+    ms_cpu = {k: 1e3 * float(np.mean(v)) for k, v in cpu.items()}
+    med = {k: 1e3 * float(np.median(v)) for k, v in wall.items()}
+    return {"ms": ms, "ms_cpu": ms_cpu, "ms_median": med, "n": len(wall["compiled"])}
+
+
+def task_scene(task: str = "hold_and_wipe", seed: int = 0):
+    """(G1Model, MjData) of a task's seeded scene at its initial state (the robot, props, table)."""
+    from chip_vla.tasks.env import TaskEnv
+    from chip_vla.tasks.registry import load_task
+
+    env = TaskEnv(load_task(task))
+    env.reset(seed)
+    return env.g1, env.sim.d
+
+
+def time_render(g1, n_pairs: int, d=None) -> dict:
     import mujoco
 
     from chip_vla.runtime.sim.render import StereoRenderer
 
-    d = mujoco.MjData(g1.model)
-    d.qpos[:] = g1.home_qpos
-    mujoco.mj_forward(g1.model, d)
+    if d is None:
+        d = mujoco.MjData(g1.model)
+        d.qpos[:] = g1.home_qpos
+        mujoco.mj_forward(g1.model, d)
     with StereoRenderer(g1) as r:
         for _ in range(3):
             r.stereo(d)
@@ -313,8 +362,13 @@ def main(argv=None) -> int:
     t_exp = time.perf_counter() - T0
 
     timing = time_controller(g1, rtf_s)
+    timing_py = time_controller(g1, rtf_s, impl="python")
+    inter = time_step_interleaved(g1, timing.pop("inputs")[: int(round(2.0 / timing["control_dt_s"]))])
+    timing_py.pop("inputs")
     load = os.getloadavg()
-    rend = time_render(g1, n_pairs)
+    g1_task, d_task = task_scene("hold_and_wipe", 0)
+    rend = time_render(g1_task, n_pairs, d_task)
+    rend_bare = time_render(g1, n_pairs)
     rend_full = time_render(g1_full, n_pairs_full)
     load2 = os.getloadavg()
 
@@ -387,16 +441,25 @@ def main(argv=None) -> int:
     # ---------------------------------------------------------------- timing
     print(f"\n== Timing (main process, workers finished; load average {load[0]:.2f} / {load2[0]:.2f} on "
           f"{os.cpu_count()} CPUs; {platform.processor() or platform.machine()})")
-    print(f"controller step (ModelBasedController.step alone): {timing['controller_step_ms']:.3f} ms mean, "
+    print(f"controller step (ModelBasedController.step alone, compiled): {timing['controller_step_ms']:.3f} ms mean, "
           f"{timing['controller_step_ms_p95']:.3f} ms p95; control dt {timing['control_dt_s'] * 1e3:.0f} ms, "
           f"physics dt {timing['physics_dt_s'] * 1e3:.1f} ms; {timing['controller_step_cpu_ms']:.3f} ms of CPU time")
+    print(f"  python reference in the loop: {timing_py['controller_step_ms']:.3f} ms mean "
+          f"({timing_py['controller_step_cpu_ms']:.3f} ms CPU)")
+    print(f"  interleaved on the same {inter['n']} inputs: compiled {inter['ms']['compiled']:.3f} ms "
+          f"(median {inter['ms_median']['compiled']:.3f}, CPU {inter['ms_cpu']['compiled']:.3f}), python "
+          f"{inter['ms']['python']:.3f} ms (median {inter['ms_median']['python']:.3f}, CPU "
+          f"{inter['ms_cpu']['python']:.3f}): speedup {inter['ms']['python'] / inter['ms']['compiled']:.2f} "
+          f"(CPU {inter['ms_cpu']['python'] / inter['ms_cpu']['compiled']:.2f})")
     print(f"sim RTF (physics + controller, no rendering, standing with arm motion, assist off): "
           f"{timing['sim_rtf']:.2f} ({timing['rtf_sim_s']:.1f} sim s in {timing['rtf_wall_s']:.1f} wall s; "
-          f"{timing['sim_rtf_cpu']:.2f} per CPU second)")
-    print(f"stereo render: {rend['fps']:.1f} pairs/s at {rend['size'][0]}x{rend['size'][1]} (decimated meshes, "
-          f"{rend['faces']} faces); full meshes ({rend_full['faces']} faces): {rend_full['fps']:.1f} pairs/s; "
-          f"renderer MUJOCO_GL={os.environ.get('MUJOCO_GL')}; per CPU second (all render threads): "
-          f"{rend['fps_cpu']:.1f} / {rend_full['fps_cpu']:.1f}")
+          f"{timing['sim_rtf_cpu']:.2f} per CPU second); python reference: {timing_py['sim_rtf']:.2f} "
+          f"({timing_py['sim_rtf_cpu']:.2f} per CPU second)")
+    print(f"stereo render, hold_and_wipe scene: {rend['fps']:.1f} pairs/s at {rend['size'][0]}x{rend['size'][1]} "
+          f"(decimated meshes, {rend['faces']} faces); robot alone {rend_bare['fps']:.1f}; robot alone, full meshes "
+          f"({rend_full['faces']} faces): {rend_full['fps']:.1f} pairs/s; renderer MUJOCO_GL="
+          f"{os.environ.get('MUJOCO_GL')}, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}; per CPU second "
+          f"(all render threads): {rend['fps_cpu']:.1f} / {rend_bare['fps_cpu']:.1f} / {rend_full['fps_cpu']:.1f}")
     print("(the *_cpu figures divide by CPU time instead of wall time: what an unloaded core would give)")
 
     fig = {
@@ -419,8 +482,15 @@ def main(argv=None) -> int:
         "turn_yaw_deg": float(np.rad2deg(loco["turn"]["yaw_change_rad"])), "turn_fell": loco["turn"]["fell"],
         "walk_distance_m": loco["walk"]["distance_m"], "walk_fell": loco["walk"]["fell"],
         "controller_step_ms": timing["controller_step_ms"], "sim_rtf": timing["sim_rtf"],
-        "stereo_render_fps": rend["fps"], "stereo_render_fps_full_mesh": rend_full["fps"],
-        "stereo_size": rend["size"][:2],
+        "controller_step_ms_python": timing_py["controller_step_ms"], "sim_rtf_python": timing_py["sim_rtf"],
+        "controller_step_speedup": inter["ms"]["python"] / inter["ms"]["compiled"],
+        "controller_step_speedup_cpu": inter["ms_cpu"]["python"] / inter["ms_cpu"]["compiled"],
+        "controller_step_ms_interleaved": inter["ms"]["compiled"],
+        "controller_step_ms_python_interleaved": inter["ms"]["python"],
+        "stereo_render_fps": rend["fps"], "stereo_render_fps_bare": rend_bare["fps"],
+        "stereo_render_fps_full_mesh": rend_full["fps"], "stereo_render_fps_bare_cpu": rend_bare["fps_cpu"],
+        "lp_num_threads": os.environ.get("LP_NUM_THREADS"),
+        "stereo_size": rend["size"][:2], "stereo_scene": "hold_and_wipe seed 0",
         "controller_step_cpu_ms": timing["controller_step_cpu_ms"], "sim_rtf_cpu": timing["sim_rtf_cpu"],
         "stereo_render_fps_cpu": rend["fps_cpu"], "stereo_render_fps_full_mesh_cpu": rend_full["fps_cpu"],
     }
@@ -434,6 +504,7 @@ def main(argv=None) -> int:
     fig["targets_missed"] = [k for k in TARGETS if fig.get(k) is None or _check(k, fig[k]).startswith("MISS")]
     fig["mode"] = "quick" if quick else "full"
     fig["load_avg_1min"] = load[0]
+    fig["load_avg_1min_render"] = load2[0]
     fig["bench_wall_s"] = time.perf_counter() - T0
     fig["experiments_wall_s"] = t_exp
 

@@ -123,6 +123,29 @@ class CompiledStep:
         self.ddq[:] = 0.0
         self.S = self.c.planner.as_vector()
 
+    def sync_from(self, ref: ModelBasedController) -> None:
+        """Take every piece of state between steps from another controller of the same model (e.g. the
+        Python reference): IK configuration and chain memory, planner, reference rates, damper, last valid
+        command. The parity tests use it to compare single steps from identical states."""
+        c = self.c
+        c.ik.q = np.array(ref.ik.q, float)
+        c.ik._forward()
+        for ch, t in enumerate(ref.ik._last_targets):
+            self.has_last[ch] = t is not None
+            if t is not None:
+                self.last_t[ch, 0:3], self.last_t[ch, 3:12] = t[0], np.asarray(t[1]).ravel()
+        self.last_err[:] = ref.ik._last_err
+        c.planner.load_vector(ref.planner.as_vector())
+        self.S = c.planner.as_vector()
+        self.has_prev = ref._q_ref_prev is not None
+        if self.has_prev:
+            self.q_prev[:] = ref._q_ref_prev
+        self.dq_prev[:] = ref._dq_ref_prev
+        self.ddq[:] = ref._ddq_ref
+        c._damper_target[:] = ref._damper_target
+        c._prev_cmd_wrist[:] = ref._prev_cmd_wrist
+        c._last_valid = ref._last_valid
+
     def _pack(self) -> None:
         """Parameters as float arrays, re-read when a config object is replaced (e.g. ``ik.cfg`` in experiments)."""
         c = self.c
