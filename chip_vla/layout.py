@@ -84,13 +84,18 @@ class Field:
 
 
 # ----------------------------------------------------------------------------- action (35)
+def _pose_fields(offset: int) -> tuple[Field, ...]:
+    """``<point>.pos`` (3) and ``<point>.rot6d`` (6) of each of :data:`POINTS`, in order, from ``offset``:
+    head 0:3 / 3:9, left_wrist 9:12 / 12:18, right_wrist 18:21 / 21:27 (plus ``offset``)."""
+    out: list[Field] = []
+    for i, p in enumerate(POINTS):
+        o = offset + POSE_DIM * i
+        out += [Field(f"{p}.pos", o, o + 3), Field(f"{p}.rot6d", o + 3, o + POSE_DIM)]
+    return tuple(out)
+
+
 ACTION_FIELDS: tuple[Field, ...] = (
-    Field("head.pos", 0, 3),
-    Field("head.rot6d", 3, 9),
-    Field("left_wrist.pos", 9, 12),
-    Field("left_wrist.rot6d", 12, 18),
-    Field("right_wrist.pos", 18, 21),
-    Field("right_wrist.rot6d", 21, 27),
+    *_pose_fields(0),  # 0:27, the 3-point targets
     Field("left.compliance", 27, 28),
     Field("right.compliance", 28, 29),
     Field("left.hand", 29, 30),
@@ -117,12 +122,7 @@ ACTION_NAMES: tuple[str, ...] = tuple(
 # ----------------------------------------------------------------------------- state (58)
 STATE_FIELDS: tuple[Field, ...] = (
     Field("joints", 0, 29),
-    Field("head.pos", 29, 32),
-    Field("head.rot6d", 32, 38),
-    Field("left_wrist.pos", 38, 41),
-    Field("left_wrist.rot6d", 41, 47),
-    Field("right_wrist.pos", 47, 50),
-    Field("right_wrist.rot6d", 50, 56),
+    *_pose_fields(29),  # 29:56, the measured 3-point poses
     Field("left.grasp", 56, 57),
     Field("right.grasp", 57, 58),
 )

@@ -15,13 +15,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from chip_vla.app.policy_args import (
-    add_controller_arguments,
-    add_policy_arguments,
-    add_trial_output_arguments,
-    controller_choice_from_args,
-    policy_spec_from_args,
-)
+from chip_vla.app import policy_args as pa
 from chip_vla.runtime.executor import add_executor_arguments
 
 HELP = "evaluate a policy (scripted expert or checkpoint) on a task: seeded trials, eval_info.json, plots, videos"
@@ -39,9 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="replace --out if chip_vla wrote it: the new evaluation is written beside it and swapped in "
                         "when finished (a kill keeps the old one); any other folder is refused untouched")
-    add_trial_output_arguments(p)
-    add_policy_arguments(p)
-    add_controller_arguments(p)
+    pa.add_trial_output_arguments(p)
+    pa.add_policy_arguments(p)
+    pa.add_controller_arguments(p)
     add_executor_arguments(p)
 
 
@@ -57,9 +51,9 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         task = load_task(args.task)
-        policy = policy_spec_from_args(args)
+        policy = pa.policy_spec_from_args(args)
         executor = ExecutorSpec(kind=args.executor, workers=args.workers, ray_address=args.ray_address)
-        controller = controller_choice_from_args(args)
+        controller = pa.controller_choice_from_args(args)
         with output_dir(args.out, overwrite=args.overwrite, kind="eval") as where:
             info = run_eval(task, policy, trials=args.trials, seed=args.seed, workers=args.workers, out_dir=where,
                             video=args.video, progress=not args.no_progress, time_limit_s=args.time_limit,

@@ -19,13 +19,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from chip_vla.app.policy_args import (
-    add_controller_arguments,
-    add_policy_arguments,
-    add_trial_output_arguments,
-    controller_choice_from_args,
-    policy_spec_from_args,
-)
+from chip_vla.app import policy_args as pa
 
 HELP = "run one autonomous trial of a policy (checkpoint, ONNX, server or expert) on a task: result, mp4, .rrd"
 
@@ -34,9 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", required=True, help="task id (a file chip_vla/tasks/specs/<id>.toml)")
     p.add_argument("--seed", type=int, default=1000, help="trial seed (demos use 0, 1, ...; evaluate on >= 1000)")
     p.add_argument("--out", default=None, help="output directory (default runs/rollout_<task>_seed<S>)")
-    add_trial_output_arguments(p)
-    add_policy_arguments(p)
-    add_controller_arguments(p)
+    pa.add_trial_output_arguments(p)
+    pa.add_policy_arguments(p)
+    pa.add_controller_arguments(p)
     r = p.add_argument_group("robot (--robot dds)")
     r.add_argument("--robot", choices=("sim", "dds"), default="sim", help="sim: MuJoCo task episode; dds: a robot over DDS")
     r.add_argument("--domain", type=int, default=0, help="DDS domain id")
@@ -64,7 +58,7 @@ def run_dds(args: argparse.Namespace) -> int:
 
     try:
         task = load_task(args.task)
-        spec = policy_spec_from_args(args)
+        spec = pa.policy_spec_from_args(args)
         if spec.kind not in ("checkpoint", "server"):
             raise ValueError("--robot dds needs a learned policy (--checkpoint or --policy-server); the expert is "
                              "privileged (sim state) and cannot run on a robot")
@@ -110,10 +104,10 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or f"runs/rollout_{args.task}_seed{args.seed}"
     try:
         task = load_task(args.task)
-        policy = policy_spec_from_args(args)
+        policy = pa.policy_spec_from_args(args)
         info = run_eval(task, policy, trials=1, seed=args.seed, workers=1, out_dir=out, video=args.video,
                         progress=not args.no_progress, time_limit_s=args.time_limit, rrd=args.rrd, plot=False,
-                        controller=controller_choice_from_args(args))
+                        controller=pa.controller_choice_from_args(args))
     except (ChipVlaError, ValueError) as e:
         print(f"chip-vla rollout: {e}", file=sys.stderr)
         return 2
