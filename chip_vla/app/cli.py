@@ -37,6 +37,7 @@ COMMANDS: dict[str, str] = {
     # robot / servers
     "sim-robot": "chip_vla.app.cli_sim_robot",
     "serve": "chip_vla.app.cli_serve",
+    "keys": "chip_vla.app.cli_keys",
 }
 
 _HELP_FALLBACK = "(not available in this build)"

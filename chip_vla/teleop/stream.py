@@ -16,6 +16,13 @@ session then zeroes the base velocities (targets hold), as SONIC falls back to i
 * base: walking modes give (vx, vy) = speed x the movement direction rotated into the root frame;
   the yaw rate turns the pelvis toward ``facing`` (``yaw_gain`` x heading error, clamped); squat
   mode sets the height (``squat_height_m`` when the message gives none) and stands still.
+
+Authentication (:mod:`chip_vla.runtime.serving.auth`): a robot never executes a stream it has not
+authenticated. On a loopback endpoint no keys are needed; on any other interface the receiver
+is the CURVE server (``StreamConfig.auth``: ``secret_key`` + ``authorized_keys`` of the senders)
+— a sender with another key completes no handshake, so none of its messages arrive, and it is
+logged — or ``auth.insecure`` is set explicitly (an existing VR app without CURVE), which warns
+on every connection.
 """
 
 from __future__ import annotations
@@ -24,12 +31,13 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from chip_vla.rotations import quat_to_matrix
 from chip_vla.runtime.control.types import BaseCommand, ThreePoint
+from chip_vla.runtime.serving.auth import AuthConfig, SocketGuard
 from chip_vla.teleop.errors import MessageError
 from chip_vla.teleop.operator import StreamCommand
 from chip_vla.teleop.sonic_message import TOPIC, PlannerMessage, decode, heading
@@ -48,6 +56,7 @@ class StreamConfig:
     socket: str = "sub"  # "sub" (SONIC's planner topic) or "pull"
     bind: bool | None = None  # None: SUB connects to the sender, PULL binds
     topic: str = TOPIC  # SUB topic filter; also stripped from message starts
+    auth: AuthConfig = field(default_factory=AuthConfig)  # CURVE keys (receiver = CURVE server) or insecure
     # --- liveness
     timeout_s: float = 0.5  # no valid message for this long -> stale (base velocities zeroed) [s]
     # --- mapping
@@ -81,14 +90,22 @@ class StreamInput:
 
         self.config = cfg = config or StreamConfig()
         self.clock = clock
-        self._ctx = context or zmq.Context.instance()
+        # a CURVE server runs its own ZAP handler, which needs a context of its own
+        self._own_ctx = cfg.auth.curve and context is None
+        self._ctx = context or (zmq.Context() if self._own_ctx else zmq.Context.instance())
         self._sock = self._ctx.socket(zmq.SUB if cfg.socket == "sub" else zmq.PULL)
         self._sock.setsockopt(zmq.LINGER, 0)
         if cfg.socket == "sub":
             self._sock.setsockopt(zmq.SUBSCRIBE, cfg.topic.encode())
         try:
+            self._guard = SocketGuard(self._sock, cfg.endpoint, cfg.auth, curve_server=True, what="teleop stream")
+        except BaseException:
+            self._sock.close()
+            raise
+        try:
             (self._sock.bind if cfg.binds else self._sock.connect)(cfg.endpoint)
         except zmq.ZMQError as e:
+            self._guard.close()
             self._sock.close()
             raise ValueError(f"StreamConfig.endpoint {cfg.endpoint!r}: cannot {'bind' if cfg.binds else 'connect'} "
                              f"({e}); expected e.g. tcp://127.0.0.1:5556 or ipc:///tmp/teleop") from None
@@ -105,6 +122,7 @@ class StreamInput:
 
         n_valid = 0
         wait_ms = int(max(0.0, timeout_s) * 1000)
+        self._guard.check()
         while self._sock.poll(wait_ms, zmq.POLLIN):
             data = self._sock.recv(zmq.NOBLOCK)
             wait_ms = 0
@@ -127,7 +145,10 @@ class StreamInput:
         return self.last_time is not None and self.clock() - self.last_time <= self.config.timeout_s
 
     def close(self) -> None:
+        self._guard.close()
         self._sock.close()
+        if self._own_ctx:
+            self._ctx.term()
 
     def __enter__(self) -> StreamInput:
         return self

@@ -23,6 +23,7 @@ import numpy as np
 
 from chip_vla.runtime.errors import ChipRuntimeError
 from chip_vla.runtime.serving import msgpack_codec
+from chip_vla.runtime.serving.auth import AuthConfig, SocketGuard
 
 
 class CameraError(ChipRuntimeError, RuntimeError):
@@ -144,32 +145,52 @@ def _decode_image(v) -> np.ndarray:
 
 
 class ZmqFramePublisher:
-    """Publishes stereo frames on a ZMQ PUB socket (``bind``: e.g. ``tcp://*:5556``)."""
+    """Publishes stereo frames on a ZMQ PUB socket (``bind``: e.g. ``tcp://127.0.0.1:5556``).
 
-    def __init__(self, bind: str, jpeg_quality: int | None = None) -> None:
+    auth: on a non-loopback ``bind`` the publisher is the CURVE server (``secret_key`` +
+        ``authorized_keys`` of the subscribers; :mod:`chip_vla.runtime.serving.auth`): a subscriber
+        with another key completes no handshake and receives nothing (logged). Or ``insecure``.
+    """
+
+    def __init__(self, bind: str, jpeg_quality: int | None = None, auth: AuthConfig | None = None) -> None:
         import zmq
 
-        self.ctx = zmq.Context.instance()
+        auth = auth or AuthConfig()
+        self._own_ctx = auth.curve  # the ZAP handler needs a context of its own
+        self.ctx = zmq.Context() if self._own_ctx else zmq.Context.instance()
         self.sock = self.ctx.socket(zmq.PUB)
         self.sock.setsockopt(zmq.LINGER, 0)
         self.sock.setsockopt(zmq.SNDHWM, 2)
+        try:
+            self.guard = SocketGuard(self.sock, bind, auth, curve_server=True, what="camera stream")
+        except BaseException:
+            self.sock.close(0)
+            raise
         self.sock.bind(bind)
         self.endpoint = self.sock.getsockopt_string(zmq.LAST_ENDPOINT)
         self.jpeg_quality = jpeg_quality
 
     def publish(self, frame: StereoFrame) -> None:
+        self.guard.check()
         self.sock.send(msgpack_codec.pack({"seq": frame.seq, "stamp": frame.stamp,
                                            "left": _encode_image(frame.left, self.jpeg_quality),
                                            "right": _encode_image(frame.right, self.jpeg_quality)}))
 
     def close(self) -> None:
+        self.guard.close()
         self.sock.close(0)
+        if self._own_ctx:
+            self.ctx.term()
 
 
 class ZmqFrameSource:
-    """Subscribes to a :class:`ZmqFramePublisher` stream; keeps only the newest frame."""
+    """Subscribes to a :class:`ZmqFramePublisher` stream; keeps only the newest frame.
 
-    def __init__(self, endpoint: str, size: tuple[int, int] | None = None) -> None:
+    auth: CURVE client keys (``secret_key``, ``server_key`` = the publisher's public key); needed
+        for a non-loopback endpoint unless ``insecure``.
+    """
+
+    def __init__(self, endpoint: str, size: tuple[int, int] | None = None, auth: AuthConfig | None = None) -> None:
         import zmq
 
         self.ctx = zmq.Context.instance()
@@ -177,12 +198,19 @@ class ZmqFrameSource:
         self.sock.setsockopt(zmq.LINGER, 0)
         self.sock.setsockopt(zmq.CONFLATE, 1)
         self.sock.setsockopt(zmq.SUBSCRIBE, b"")
+        try:
+            self.guard = SocketGuard(self.sock, endpoint, auth, curve_server=False, what="camera client")
+        except BaseException:
+            self.sock.close(0)
+            raise
         self.sock.connect(endpoint)
         self.endpoint, self.size = endpoint, size
         self.dropped_malformed = 0
 
     def read(self, timeout_s: float = 0.1) -> StereoFrame | None:
-        if not self.sock.poll(int(timeout_s * 1000)):
+        ready = self.sock.poll(int(timeout_s * 1000))
+        self.guard.check()
+        if not ready:
             return None
         try:
             msg = msgpack_codec.unpack(self.sock.recv())
@@ -194,4 +222,5 @@ class ZmqFrameSource:
             raise CameraError(f"malformed frame on {self.endpoint}: {e}") from None
 
     def close(self) -> None:
+        self.guard.close()
         self.sock.close(0)

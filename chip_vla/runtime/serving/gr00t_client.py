@@ -30,6 +30,7 @@ from chip_vla import layout
 from chip_vla.constants import BATCH_IMAGES, BATCH_INSTRUCTION, BATCH_STATE, CAMERA_NAMES, CHUNK
 from chip_vla.rotations import matrix_to_rot6d, rot6d_to_matrix
 from chip_vla.runtime.errors import ChipRuntimeError
+from chip_vla.runtime.serving.auth import AuthConfig
 from chip_vla.runtime.serving.zmq_req import ReqSocket
 
 TASK_KEY = "annotation.human.action.task_description"
@@ -88,9 +89,10 @@ class Gr00tClient:
     """Isaac-GR00T ``ExternalRobotInferenceClient`` equivalent, with a receive timeout and reconnects."""
 
     def __init__(self, host: str = "localhost", port: int = 5555, timeout_ms: int = 15000,
-                 api_token: str | None = None) -> None:
+                 api_token: str | None = None, auth: AuthConfig | None = None) -> None:
+        """auth: Isaac-GR00T's server has no CURVE, so a server on another machine needs ``AuthConfig(insecure=True)``."""
         self.host, self.port, self.timeout_ms, self.api_token = host, port, timeout_ms, api_token
-        self._req = ReqSocket(f"tcp://{host}:{port}")
+        self._req = ReqSocket(f"tcp://{host}:{port}", auth, what="GR00T client")
 
     @property
     def reconnects(self) -> int:

@@ -23,6 +23,7 @@ import numpy as np
 from chip_vla.constants import CHUNK
 from chip_vla.runtime.errors import ChipRuntimeError
 from chip_vla.runtime.serving import msgpack_codec
+from chip_vla.runtime.serving.auth import AuthConfig
 from chip_vla.runtime.serving.policy_protocol import PROTOCOL_VERSION, Schema, SchemaError, check_actions
 from chip_vla.runtime.serving.zmq_req import ReqSocket
 
@@ -48,11 +49,13 @@ class PolicySchemaError(PolicyClientError):
 class PolicyClient:
     """REQ client of a :class:`~chip_vla.runtime.serving.policy_server.PolicyServer` at ``endpoint`` (tcp://host:port)."""
 
-    def __init__(self, endpoint: str, timeout_s: float = 2.0, schema: Schema | None = None) -> None:
+    def __init__(self, endpoint: str, timeout_s: float = 2.0, schema: Schema | None = None,
+                 auth: AuthConfig | None = None) -> None:
+        """auth: CURVE client keys (``secret_key``, ``server_key``); needed for a non-loopback endpoint."""
         self.endpoint = endpoint
         self.timeout_s = timeout_s
         self._ids = itertools.count(1)
-        self._req = ReqSocket(endpoint)
+        self._req = ReqSocket(endpoint, auth, what="policy client")
         self._schema = schema
 
     @property

@@ -6,6 +6,10 @@ checkpoint, an :class:`~chip_vla.model.onnx_policy.OnnxPolicy`, or a stub in tes
 validated against the policy's :class:`~chip_vla.runtime.serving.policy_protocol.Schema` and answered; a
 malformed request or a failing policy gets an error reply, never a dead server. One request at a
 time (REP); the loop polls so :meth:`PolicyServer.stop` ends it within ``poll_ms``.
+
+It binds ``tcp://127.0.0.1:5555`` by default; on any other interface it needs CURVE keys or an
+explicit ``insecure`` (:mod:`chip_vla.runtime.serving.auth`): a client whose key is not in
+``authorized_keys`` completes no handshake, gets no reply, and is logged.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from chip_vla.runtime.serving import msgpack_codec
+from chip_vla.runtime.serving.auth import AuthConfig, SocketGuard
 from chip_vla.runtime.serving.policy_protocol import (
     ENDPOINTS,
     PROTOCOL_VERSION,
@@ -31,12 +36,14 @@ from chip_vla.runtime.serving.policy_protocol import (
 
 log = logging.getLogger(__name__)
 
+DEFAULT_BIND = "tcp://127.0.0.1:5555"  # this machine only; another interface needs CURVE keys or --insecure
+
 
 class PolicyServer:
     """ZMQ REP server around a policy object."""
 
-    def __init__(self, policy: Any, bind: str = "tcp://*:5555", schema: Schema | None = None,
-                 name: str = "", poll_ms: int = 100) -> None:
+    def __init__(self, policy: Any, bind: str = DEFAULT_BIND, schema: Schema | None = None,
+                 name: str = "", poll_ms: int = 100, auth: AuthConfig | None = None) -> None:
         import zmq
 
         self.policy = policy
@@ -46,6 +53,12 @@ class PolicyServer:
         self.ctx = zmq.Context()
         self.sock = self.ctx.socket(zmq.REP)
         self.sock.setsockopt(zmq.LINGER, 0)
+        try:
+            self.guard = SocketGuard(self.sock, bind, auth, curve_server=True, what="policy server")
+        except BaseException:
+            self.sock.close(0)
+            self.ctx.term()
+            raise
         self.sock.bind(bind)
         self.endpoint = self.sock.getsockopt_string(zmq.LAST_ENDPOINT)
         self._stop = threading.Event()
@@ -117,9 +130,12 @@ class PolicyServer:
 
         log.info("policy server %s listening on %s", self.name, self.endpoint)
         while not self._stop.is_set():
-            if not self.sock.poll(self.poll_ms, zmq.POLLIN):
+            ready = self.sock.poll(self.poll_ms, zmq.POLLIN)
+            self.guard.check()
+            if not ready:
                 continue
             self.sock.send(self.handle(self.sock.recv()))
+        self.guard.close()
         self.sock.close(0)
         self.ctx.term()
 
@@ -136,12 +152,15 @@ class PolicyServer:
             t.join(timeout=5.0)
 
 
-def serve_checkpoint(checkpoint: str | Path, bind: str = "tcp://*:5555", device: str = "cpu") -> PolicyServer:
+def serve_checkpoint(checkpoint: str | Path, bind: str = DEFAULT_BIND, device: str = "cpu",
+                     auth: AuthConfig | None = None) -> PolicyServer:
     """A server for a chip_vla checkpoint / run directory (or a ``.onnx`` export)."""
     from chip_vla.model.onnx_policy import load_any_policy
 
+    if auth is None or not auth.curve:  # refuse a bad bind before loading the policy
+        SocketGuard.check_endpoint(bind, auth, "policy server")
     policy = load_any_policy(checkpoint, device=device)
-    return PolicyServer(policy, bind, name=f"{type(policy).__name__}({checkpoint})")
+    return PolicyServer(policy, bind, name=f"{type(policy).__name__}({checkpoint})", auth=auth)
 
 
 class StubPolicy:
