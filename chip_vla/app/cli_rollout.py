@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from chip_vla.app import policy_args as pa
 
@@ -36,6 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r.add_argument("--domain", type=int, default=0, help="DDS domain id")
     r.add_argument("--interface", default="lo", help="network interface to the robot ('lo' for the loopback robot)")
     r.add_argument("--camera", default="fake", help="fake | opencv:DEVICE | tcp://host:port (ZMQ frame stream)")
+    r.add_argument("--camera-secret-key", type=Path, default=None,
+                   help="CURVE: this runner's NAME.key_secret for a camera stream on another machine")
+    r.add_argument("--camera-server-key", type=Path, default=None, help="CURVE: the camera publisher's NAME.key")
     r.add_argument("--duration", type=float, default=20.0, help="rollout length on the robot [s]")
     r.add_argument("--dry-run", action="store_true", help="print the LowCmd stream instead of publishing it")
     r.add_argument("--start-sim-robot", action="store_true", help="start `chip-vla sim-robot` in this process (on lo)")
@@ -64,7 +68,10 @@ def run_dds(args: argparse.Namespace) -> int:
                              "privileged (sim state) and cannot run on a robot")
         runner = make_learned(spec, asynchronous=True)
         check_schema(runner.schema, task.instruction, task.id, runner.name, spec.allow_unseen_task)
-        camera = open_camera(args.camera)
+        from chip_vla.runtime.serving.auth import AuthConfig
+
+        camera = open_camera(args.camera, auth=AuthConfig(secret_key=args.camera_secret_key,
+                                                          server_key=args.camera_server_key, insecure=args.insecure))
     except (TaskError, ValueError, RolloutError, ModelError, CameraError) as e:
         print(f"chip-vla rollout: {e}", file=sys.stderr)
         return 2

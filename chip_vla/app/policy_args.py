@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from chip_vla.runtime.control.factory import CONTROLLERS, ControllerChoice
+from chip_vla.runtime.serving.auth import AuthConfig
 from chip_vla.tasks.policy import RUNTIMES, PolicySpec
 
 
@@ -19,6 +21,11 @@ def add_policy_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--policy-server", default=None, metavar="URL",
                    help="tcp://host:port of `chip-vla serve`, or gr00t://host:port of Isaac-GR00T's inference service")
     g.add_argument("--server-timeout", type=float, default=2.0, help="policy server reply timeout [s]")
+    g.add_argument("--client-secret-key", type=Path, default=None,
+                   help="CURVE: this client's NAME.key_secret (chip-vla keys) for a server on another machine")
+    g.add_argument("--server-key", type=Path, default=None, help="CURVE: the policy server's public NAME.key")
+    g.add_argument("--insecure", action="store_true",
+                   help="talk to a server on another machine without CURVE (e.g. Isaac-GR00T's); warns per connection")
     g.add_argument("--n-action-steps", type=int, default=None,
                    help="policy steps executed per query (default: the checkpoint's, 8 of the 16-step chunk)")
     g.add_argument("--ensemble-k", type=float, default=None,
@@ -46,6 +53,8 @@ def policy_spec_from_args(args: argparse.Namespace) -> PolicySpec:
                       compliance=tuple(args.compliance) if args.compliance else None,
                       n_action_steps=args.n_action_steps, ensemble_k=args.ensemble_k,
                       allow_unseen_task=args.allow_unseen_task, timeout_s=args.server_timeout,
+                      auth=AuthConfig(secret_key=args.client_secret_key, server_key=args.server_key,
+                                      insecure=args.insecure) if args.policy_server else None,
                       runtime=args.runtime or ("onnx" if args.device == "cpu" else "torch"))
 
 

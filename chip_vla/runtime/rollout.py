@@ -258,11 +258,13 @@ class PolicyRunner:
 
 
 def open_source(checkpoint: str | None = None, server: str | None = None, device: str = "cpu",
-                timeout_s: float = 2.0) -> tuple[Any, Schema, str]:
+                timeout_s: float = 2.0, auth: Any = None) -> tuple[Any, Schema, str]:
     """(chunk source, schema, name) for a checkpoint / ONNX file, or a server endpoint.
 
     server: ``tcp://host:port`` (chip_vla's ``chip-vla serve``) or ``gr00t://host:port``
     (Isaac-GR00T's inference service; its schema is chip_vla's default layout).
+    auth: :class:`~chip_vla.runtime.serving.auth.AuthConfig` of the client (CURVE keys, or insecure);
+    a server on another machine needs it.
     """
     if (checkpoint is None) == (server is None):
         raise RolloutError("give exactly one of a checkpoint (--checkpoint DIR|FILE.onnx) and a policy server "
@@ -283,11 +285,11 @@ def open_source(checkpoint: str | None = None, server: str | None = None, device
 
         host, _, port = server.removeprefix("gr00t://").partition(":")
         client = Gr00tChipPolicy(Gr00tClient(host or "localhost", int(port or 5555),
-                                             timeout_ms=int(timeout_s * 1000)))
+                                             timeout_ms=int(timeout_s * 1000), auth=auth))
         return client, Schema(), f"gr00t:{server}"
     from chip_vla.runtime.serving.policy_client import PolicyClient
 
-    client = PolicyClient(server, timeout_s=timeout_s)
+    client = PolicyClient(server, timeout_s=timeout_s, auth=auth)
     try:
         schema = client.schema
     except Exception as e:  # noqa: BLE001 - name the endpoint in one clear error
@@ -299,8 +301,8 @@ def open_source(checkpoint: str | None = None, server: str | None = None, device
 
 
 def make_runner(checkpoint: str | None = None, server: str | None = None, config: RunnerConfig | None = None,
-                device: str = "cpu", timeout_s: float = 2.0) -> PolicyRunner:
-    source, schema, name = open_source(checkpoint, server, device, timeout_s)
+                device: str = "cpu", timeout_s: float = 2.0, auth: Any = None) -> PolicyRunner:
+    source, schema, name = open_source(checkpoint, server, device, timeout_s, auth)
     cfg = config or RunnerConfig()
     if cfg.n_action_steps is not None and not 1 <= cfg.n_action_steps <= schema.chunk:
         raise RolloutError(f"n_action_steps {cfg.n_action_steps} must be in [1, chunk={schema.chunk}]")

@@ -199,7 +199,7 @@ def preflight(policy: PolicySpec, task: TaskSpec) -> None:
 
     source, schema, name = open_source(policy.checkpoint if policy.kind == "checkpoint" else None,
                                        policy.server if policy.kind == "server" else None, policy.device,
-                                       policy.timeout_s)
+                                       policy.timeout_s, policy.auth)
     try:
         check_schema(schema, task.instruction, task.id, name, policy.allow_unseen_task)
     finally:

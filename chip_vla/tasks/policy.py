@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+from chip_vla.runtime.serving.auth import AuthConfig
 from chip_vla.tasks.kind import get_kind
 from chip_vla.tasks.spec import TaskSpec
 
@@ -36,6 +37,7 @@ class PolicySpec:
     ensemble_k: float | None = None  # learned policies: temporal ensembling exp(-k * age) (None: off)
     allow_unseen_task: bool = False  # learned policies: run a task the checkpoint was not trained on
     timeout_s: float = 2.0  # kind 'server': reply timeout [s]
+    auth: AuthConfig | None = None  # kind 'server': CURVE client keys or insecure (runtime.serving.auth)
     # kind 'checkpoint': 'torch', or 'onnx' (exported once, cached as <checkpoint>/policy.onnx, parity-checked,
     # run by onnxruntime on one thread: about 2x faster chunks on a CPU than torch, measured 12 vs 26 ms)
     runtime: str = "torch"
@@ -98,4 +100,4 @@ def make_learned(p: PolicySpec, asynchronous: bool = False):
                        allow_unseen_task=p.allow_unseen_task, asynchronous=asynchronous)
     return make_runner(checkpoint=p.checkpoint if p.kind == "checkpoint" else None,
                        server=p.server if p.kind == "server" else None, config=cfg, device=p.device,
-                       timeout_s=p.timeout_s)
+                       timeout_s=p.timeout_s, auth=p.auth)

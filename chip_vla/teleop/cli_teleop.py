@@ -32,6 +32,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="read SONIC planner messages from this ZMQ endpoint (e.g. tcp://127.0.0.1:5556)")
     p.add_argument("--stream-socket", choices=("sub", "pull"), default="sub",
                    help="sub: connect and subscribe to the 'planner' topic; pull: bind and pull")
+    p.add_argument("--stream-secret-key", type=Path, default=None,
+                   help="CURVE: this robot's NAME.key_secret (chip-vla keys); needed for a non-loopback --stream")
+    p.add_argument("--stream-authorized-keys", type=Path, default=None,
+                   help="CURVE: folder of the senders' public NAME.key files allowed to drive the robot")
+    p.add_argument("--insecure", action="store_true",
+                   help="accept a non-loopback --stream without CURVE (e.g. a VR app without keys); warns per "
+                        "connection")
     p.add_argument("--no-keyboard", action="store_true", help="no keyboard (stream only; stop with Ctrl-C)")
     p.add_argument("--compliance-step", type=float, default=0.005, help="1/k change per key press [m/N]")
     p.add_argument("--pos-step", type=float, default=0.01, help="target translation per key press [m]")
@@ -54,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
         print("chip-vla teleop: --task is required (box_lift, hold_and_wipe, wipe_whiteboard)", file=sys.stderr)
         return 2
     from chip_vla.data.errors import DataError
+    from chip_vla.runtime.serving.auth import AuthConfig
     from chip_vla.tasks.errors import TaskError
     from chip_vla.teleop.operator import TeleopConfig
     from chip_vla.teleop.session import SessionConfig, TeleopSession
@@ -67,7 +75,10 @@ def run(args: argparse.Namespace) -> int:
             rrd=args.rrd, realtime=not args.fast,
             teleop=TeleopConfig(pos_step_m=args.pos_step, rot_step_deg=args.rot_step,
                                 compliance_step=args.compliance_step),
-            stream=StreamConfig(endpoint=args.stream, socket=args.stream_socket) if args.stream else None)
+            stream=StreamConfig(endpoint=args.stream, socket=args.stream_socket,
+                                auth=AuthConfig(secret_key=args.stream_secret_key,
+                                                authorized_keys=args.stream_authorized_keys, insecure=args.insecure))
+            if args.stream else None)
         if args.no_keyboard and cfg.stream is None:
             raise ValueError("--no-keyboard needs --stream ENDPOINT (nothing would drive the robot)")
         from chip_vla.teleop.keyboard import TerminalKeys

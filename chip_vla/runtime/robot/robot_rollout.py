@@ -108,9 +108,10 @@ class RobotSession:
         self.steps += 1
 
 
-def open_camera(spec: str, size: int = 128) -> FrameSource:
+def open_camera(spec: str, size: int = 128, auth: Any = None) -> FrameSource:
     """A camera source from a CLI spec: ``fake`` (deterministic test frames), ``opencv:DEVICE`` (a
-    side-by-side stereo UVC device, e.g. ``opencv:0``), or ``tcp://host:port`` (a ZmqFramePublisher stream)."""
+    side-by-side stereo UVC device, e.g. ``opencv:0``), or ``tcp://host:port`` (a ZmqFramePublisher stream;
+    ``auth``: its CURVE client keys, :class:`~chip_vla.runtime.serving.auth.AuthConfig`)."""
     from chip_vla.runtime.robot.cameras import FakeFrameSource, OpenCVFrameSource, ZmqFrameSource
 
     if spec == "fake":
@@ -119,7 +120,7 @@ def open_camera(spec: str, size: int = 128) -> FrameSource:
         dev = spec.removeprefix("opencv:")
         return OpenCVFrameSource(int(dev) if dev.isdigit() else dev)
     if spec.startswith("tcp://"):
-        return ZmqFrameSource(spec)
+        return ZmqFrameSource(spec, auth=auth)
     raise CameraError(f"camera {spec!r}: expected 'fake', 'opencv:DEVICE' or 'tcp://host:port'")
 
 
