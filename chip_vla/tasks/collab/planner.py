@@ -46,7 +46,7 @@ class RobotGeometry:
     shoulders: tuple[tuple[float, float, float], ...] = ((0.0, 0.10, 0.29), (0.0, -0.10, 0.29))
     max_reach: float = 0.52  # the controller's reach sphere radius [m]
     reach_margin: float = 0.05  # plan this far inside it [m]
-    comfort_reach: float = 0.38  # preferred shoulder-wrist distance [m]
+    comfort_reach: float = 0.43  # preferred shoulder-wrist distance [m]
     knees: tuple[tuple[float, float, float], ...] = ((0.13, 0.12, -0.42), (0.13, -0.12, -0.42))
     body_front: tuple[tuple[float, float, float], ...] = ((0.12, 0.0, 0.0), (0.12, 0.0, 0.25))  # pelvis, chest
     head: tuple[float, float, float] = (0.0, 0.0, 0.394)  # head 3-point site
@@ -63,10 +63,10 @@ class GraspConfig:
     penetration: float = 0.06  # wrist targets this far inside the surface [m]
     friction: float = 1.5  # contact friction coefficient (MuJoCo: the larger of hand 1.5 / object)
     safety: float = 1.5  # cone usage at most 1/safety
-    knee_margin: float = 0.06  # knees / pelvis front at least this far from the object [m]
+    knee_margin: float = 0.10  # knees / pelvis front at least this far from the object [m]
     hand_gap: float = 0.16  # the two hands of one robot at least this far apart [m]
     lift: float = 0.15  # the lifted targets (this much higher) must be in reach too [m]
-    pregrasp: float = 0.10  # pre-grasp targets this far outside the contact point along the normal [m]
+    pregrasp: float = 0.12  # pre-grasp targets this far outside the contact point along the normal [m]
 
     @property
     def stiffness(self) -> float:
