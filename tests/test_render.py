@@ -161,3 +161,64 @@ def test_process_renderer_is_reused(g1, data):
     a.close()
     assert process_renderer(g1, scene_size=(96, 128)) is not a  # a closed one is replaced
     process_renderer(g1, scene_size=(96, 128)).close()
+
+
+@pytest.mark.parametrize("task", ["hold_and_wipe", "box_lift", "wipe_whiteboard"])
+def test_fast_path_keeps_the_policy_pixels(task):
+    """The fast path (coarse plane grid, frustum culling) renders the policy cameras as the reference path
+    does: mean |diff| <= 1/255 per eye (measured: identical), at the start and mid-trial poses."""
+    from chip_vla.tasks.env import TaskEnv
+    from chip_vla.tasks.policy import make_expert
+    from chip_vla.tasks.registry import load_task
+
+    spec = load_task(task)
+    env = TaskEnv(spec)
+    obs = env.reset(1)
+    policy = make_expert(spec)
+    policy.reset(env, 1)
+    ref, fast = StereoRenderer(env.g1, fast=False), StereoRenderer(env.g1)
+    try:
+        culled = 0
+        for k in range(3):
+            a, b = ref.stereo(env.sim.d), fast.stereo(env.sim.d)
+            culled += fast._culler.culled
+            for x, y in zip(a, b, strict=True):
+                diff = np.abs(x.astype(int) - y.astype(int)).mean()
+                assert diff <= 1.0, (task, k, diff)  # 1/255 of the range = 1 grey level
+            for _ in range(40 if k < 2 else 0):  # 2 s of the expert trial between checks
+                obs = env.step(policy.select_action(obs)).obs
+        sa, sb = ref.scene(env.sim.d), fast.scene(env.sim.d)  # the scene view: a few floor pixels may round apart
+        assert np.abs(sa.astype(int) - sb.astype(int)).mean() < 0.01
+    finally:
+        ref.close()
+        fast.close()
+    assert fast.fast and not ref.fast
+    print(f"{task}: {culled} geoms culled over 3 pairs")
+
+
+def test_frustum_culler_drops_geoms_behind_the_eyes(g1, data):
+    """A geom put behind the head cameras is culled; the robot's own visible links are kept."""
+    from chip_vla.runtime.sim.render_fast import FrustumCuller
+
+    with StereoRenderer(g1) as r:
+        r._update(data, "left")
+        c = FrustumCuller(g1.model, [r._cam_ids["left"], r._cam_ids["right"]], r.stereo_size)
+        n_before = r._scene.ngeom
+        dropped = c.cull(r._scene, data)
+        types = [r._scene.geoms[i].type for i in range(n_before)]
+        assert types.count(mujoco.mjtGeom.mjGEOM_NONE) == dropped < n_before
+        # the floor right under the robot is in view
+        floor = next(i for i in range(n_before) if r._scene.geoms[i].objtype == mujoco.mjtObj.mjOBJ_GEOM
+                     and g1.model.geom_type[r._scene.geoms[i].objid] == mujoco.mjtGeom.mjGEOM_PLANE)
+        assert types[floor] == mujoco.mjtGeom.mjGEOM_PLANE
+        # both eyes 50 m up, looking at the sky: every model geom is behind them
+        d2 = mujoco.MjData(g1.model)
+        d2.qpos[:] = data.qpos
+        mujoco.mj_forward(g1.model, d2)
+        for cid in c.cam_ids:
+            d2.cam_xpos[cid] = [0.0, 0.0, 50.0]
+            d2.cam_xmat[cid] = np.diag([1.0, -1.0, -1.0]).ravel()  # camera -z = world +z
+        r._update(d2, "left")
+        c.cull(r._scene, d2)
+        model_geoms = sum(r._scene.geoms[i].objtype == mujoco.mjtObj.mjOBJ_GEOM for i in range(r._scene.ngeom))
+        assert c.culled == model_geoms > n_before // 2

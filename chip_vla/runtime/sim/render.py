@@ -6,7 +6,9 @@
 the requested size, so the stereo pair (``left``/``right`` at the
 :class:`~chip_vla.runtime.g1.StereoCameraConfig` resolution) and the larger ``scene`` view share
 the context. The pair is built from one ``mjv_updateScene`` (the geometry is the same for both
-eyes; only the camera moves).
+eyes; only the camera moves). ``fast=True`` (default) adds the pixel-preserving speed-ups of
+:mod:`chip_vla.runtime.sim.render_fast` (coarse plane tessellation, frustum culling); ``fast=False``
+is the reference path.
 
 Images are uint8 RGB, (H, W, 3), row 0 at the top.
 
@@ -28,6 +30,7 @@ import numpy as np
 
 from chip_vla.runtime.errors import ChipRuntimeError
 from chip_vla.runtime.g1 import G1Model
+from chip_vla.runtime.sim.render_fast import FrustumCuller, make_context
 
 STEREO_CAMERAS = ("left", "right")
 SCENE_CAMERA = "scene"
@@ -79,10 +82,11 @@ class StereoRenderer:
     stereo_size: (H, W) of each eye; default the model's ``G1ModelConfig.cameras`` resolution.
     scene_size: (H, W) of the scene view; at most the model's offscreen buffer (``offheight`` x
     ``offwidth``, 480 x 640 for the G1 scene).
+    fast: the pixel-preserving fast path (:mod:`~chip_vla.runtime.sim.render_fast`); False: the reference.
     """
 
     def __init__(self, g1: G1Model | mujoco.MjModel, stereo_size: tuple[int, int] | None = None,
-                 scene_size: tuple[int, int] = (480, 640), max_geom: int = 10000):
+                 scene_size: tuple[int, int] = (480, 640), max_geom: int = 10000, fast: bool = True):
         self._gl = None
         self._ctx = None
         if isinstance(g1, G1Model):
@@ -115,7 +119,8 @@ class StereoRenderer:
         try:
             self._gl = cls(self._buf_hw[1], self._buf_hw[0])
             self._gl.make_current()
-            self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+            font = mujoco.mjtFontScale.mjFONTSCALE_150.value
+            self._ctx = make_context(model, font) if fast else mujoco.MjrContext(model, font)
         except Exception as e:  # noqa: BLE001 - EGL/OSMesa raise ImportError, RuntimeError or GLError
             self.close()
             backend = os.environ.get("MUJOCO_GL", "") or "egl"
@@ -130,6 +135,9 @@ class StereoRenderer:
             c.type = mujoco.mjtCamera.mjCAMERA_FIXED
             c.fixedcamid = i
             self._cams[name] = c
+        self.fast = fast
+        self._culler = FrustumCuller(model, [self._cam_ids[n] for n in STEREO_CAMERAS], self.stereo_size) \
+            if fast else None
         self.frames_rendered = 0
         atexit.register(_close_quietly, weakref.ref(self))  # before EGL's own atexit terminate runs
 
@@ -189,6 +197,8 @@ class StereoRenderer:
         """The binocular pair (left, right), each uint8 (H, W, 3) at :attr:`stereo_size`."""
         self._check_open()
         self._update(data, STEREO_CAMERAS[0])
+        if self._culler is not None:
+            self._culler.cull(self._scene, data)
         left = self._draw(self.stereo_size)
         # same geometry, other eye: only the camera changes
         mujoco.mjv_updateCamera(self.model, data, self._cams[STEREO_CAMERAS[1]], self._scene)
