@@ -67,8 +67,6 @@ def _targets_at(pts, t: float, z: float, sway_phase: float):
 
 
 def global_tracking(seeds: int, duration: float, noise: float) -> dict:
-    from chip_vla.runtime.sim.g1 import build_model
-
     from chip_vla.rotations import rotation_angle
     from chip_vla.runtime.control.controller import ModelBasedController
     from chip_vla.runtime.control.global_tracking import (
@@ -77,6 +75,7 @@ def global_tracking(seeds: int, duration: float, noise: float) -> dict:
         GlobalTrackingController,
         PoseNoiseConfig,
     )
+    from chip_vla.runtime.g1 import build_model
     from chip_vla.runtime.sim.loop import SimControlLoop
     from chip_vla.runtime.sim.physics import BaseAssistConfig
 
@@ -133,10 +132,9 @@ def two_robot_rtf(duration: float) -> dict:
     import torch
 
     torch.set_num_threads(1)
-    from chip_vla.runtime.sim.g1 import build_model
-
     from chip_vla.runtime.control.controller import ModelBasedController
     from chip_vla.runtime.control.types import BaseCommand, ControlInput
+    from chip_vla.runtime.g1 import build_model
     from chip_vla.runtime.sim.multi import MultiControlLoop, MultiG1Sim, RobotPlacement, build_multi_spec
 
     pls = [RobotPlacement((-0.6, 0.0), 0.0), RobotPlacement((0.6, 0.0), np.pi)]

@@ -86,9 +86,9 @@ def _world_spec(cfg: G1ModelConfig) -> mujoco.MjSpec:
     for light in single.lights:
         world.worldbody.add_light(name=light.name, pos=list(light.pos), dir=list(light.dir),
                                   diffuse=list(light.diffuse), type=light.type, castshadow=False)
-    eye = np.array([0.0, -3.2, 2.2])
+    eye = np.array([0.0, -2.3, 1.6])
     world.worldbody.add_camera(name="scene", pos=eye.tolist(), fovy=55,
-                               quat=_look_quat(eye, np.array([0.0, 0.0, 0.6])))
+                               quat=_look_quat(eye, np.array([0.0, 0.0, 0.8])))
     return world
 
 

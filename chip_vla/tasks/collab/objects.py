@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from chip_vla.rotations import yaw_matrix
-from chip_vla.runtime.sim.g1 import WORLD_CONAFFINITY, WORLD_CONTYPE, Scene, add_static_box
+from chip_vla.runtime.g1 import WORLD_CONAFFINITY, WORLD_CONTYPE, Scene, add_static_box
 from chip_vla.tasks.errors import TaskError
 
 OBJECT_BODY = "collab_object"

@@ -23,7 +23,7 @@ from chip_vla.runtime.control.global_tracking import (
     GlobalTrackingController,
     PoseNoiseConfig,
 )
-from chip_vla.runtime.sim.g1 import G1Model, G1ModelConfig, build_model
+from chip_vla.runtime.g1 import G1Model, G1ModelConfig, build_model
 from chip_vla.runtime.sim.multi import MultiControlLoop, MultiG1Sim, RobotPlacement, build_multi_spec
 from chip_vla.runtime.sim.physics import BaseAssistConfig
 from chip_vla.tasks.collab.objects import OBJECT_BODY, PEDESTAL_BODY, CollabObject, CollabScene, get_object
