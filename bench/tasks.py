@@ -7,7 +7,9 @@ Prints a table, then ends with ONE JSON line (the last line of stdout):
   ``mean_success_time_s_<task>`` — mean simulated time to success; ``failures_<task>`` — counts;
 * ``expert_rtf`` — real-time factor (simulated s / wall s) of one full expert trial of each task
   without cameras, in this process on one core (mean over the tasks; per task too);
-* ``record_rtf`` — the same with the stereo pair rendered at 20 Hz (as when recording demos).
+* ``record_rtf`` — the same with the stereo pair rendered at 20 Hz (as when recording demos);
+  ``*_rtf_cpu`` — simulated s per CPU s of this process (render threads included): what an unloaded
+  core gives, printed beside the wall figures with the load average (issue 15 targets: expert 8, record 2).
 
 Evaluations run in ``--workers`` processes (``chip_vla.tasks.evaluate.run_eval``); the RTF trials run
 afterwards in the main process. ``--reuse DIR`` reads ``DIR/<task>/eval_info.json`` written by an
@@ -29,6 +31,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 TASKS = ("wipe_whiteboard", "hold_and_wipe", "box_lift")
+TARGETS = {"expert_rtf": 8.0, "record_rtf": 2.0}  # issue 15 (>=)
 
 
 def rtf_trial(task_id: str, seed: int, render: bool) -> dict:
@@ -36,11 +39,11 @@ def rtf_trial(task_id: str, seed: int, render: bool) -> dict:
     from chip_vla.tasks.evaluate import TrialConfig, run_trial
     from chip_vla.tasks.policy import PolicySpec
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     r = run_trial(TrialConfig(task=load_task(task_id), policy=PolicySpec(), seed=seed, episode_ix=0, render=render))
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     return {"task": task_id, "render": render, "sim_s": r.time_s, "wall_s": wall, "rtf": r.time_s / wall,
-            "success": r.success}
+            "cpu_s": cpu, "rtf_cpu": r.time_s / cpu, "success": r.success, "load": os.getloadavg()[0]}
 
 
 def main() -> int:
@@ -85,9 +88,14 @@ def main() -> int:
             rs = [rtf_trial(t, args.rtf_seed, render) for t in tasks]
             for r in rs:
                 out[f"{key}_{r['task']}"] = round(r["rtf"], 3)
+                out[f"{key}_cpu_{r['task']}"] = round(r["rtf_cpu"], 3)
                 print(f"{key:10s} {r['task']:18s} sim {r['sim_s']:6.1f} s  wall {r['wall_s']:6.1f} s  rtf "
-                      f"{r['rtf']:.2f}  (success {r['success']})")
+                      f"{r['rtf']:.2f}  cpu {r['cpu_s']:6.1f} s  rtf per CPU s {r['rtf_cpu']:.2f}  "
+                      f"(success {r['success']}, load {r['load']:.2f})")
             out[key] = round(sum(r["rtf"] for r in rs) / len(rs), 3)
+            out[f"{key}_cpu"] = round(sum(r["rtf_cpu"] for r in rs) / len(rs), 3)
+            ok = "ok  " if out[key] >= TARGETS[key] else "MISS"
+            print(f"{key:10s} mean {out[key]:.2f} {ok} (>= {TARGETS[key]:g}); per CPU s {out[f'{key}_cpu']:.2f}")
     out["trials"] = args.trials
     out["load_avg"] = [round(v, 2) for v in os.getloadavg()]
     out["cpu"] = platform.processor() or platform.machine()
