@@ -240,7 +240,10 @@ class _Parser:
         if unknown:
             raise self.err(where, f"unknown keys {sorted(unknown)}", f"keys among {', '.join(sorted(_SPEC_KEYS))}")
         if "constant" in spec:
-            c = np.asarray(spec["constant"], dtype=np.float64).reshape(-1)
+            try:
+                c = np.asarray(spec["constant"], dtype=np.float64).reshape(-1)
+            except (TypeError, ValueError):
+                raise self.err(f"{where}.constant", f"is {spec['constant']!r}", "a number or a list of numbers") from None
             if c.size == 1:
                 c = np.full(width, c[0])
             if c.size != width:
@@ -252,7 +255,7 @@ class _Parser:
         rotation = None
         if target.endswith(".rot6d"):
             rotation = spec.get("rotation", default_rt or "rotation_6d")
-            if rotation not in ROTATION_DIMS:
+            if not isinstance(rotation, str) or rotation not in ROTATION_DIMS:
                 raise RotationTypeError(self.file, f"{where}.rotation", f"unknown rotation type {rotation!r}",
                                         f"one of {', '.join(ROTATION_TYPES)}")
             need = ROTATION_DIMS[rotation]
@@ -267,14 +270,18 @@ class _Parser:
         if len(idx) != need:
             raise self.err(where, f"selects {len(idx)} values of {spec['source']!r}",
                            f"{need} values for {target}" + (f" as {rotation}" if rotation else ""))
+        for k in ("scale", "offset", "open", "closed"):
+            if k in spec and (isinstance(spec[k], bool) or not isinstance(spec[k], int | float)):
+                raise self.err(f"{where}.{k}", f"is {spec[k]!r}", "a number")
         conv = spec.get("convert")
-        if conv is not None and conv not in CONVERTERS:
+        if conv is not None and (not isinstance(conv, str) or conv not in CONVERTERS):
             raise self.err(f"{where}.convert", f"unknown converter {conv!r}", f"one of {', '.join(CONVERTERS)}")
         if conv == "gripper_width":
             if "open" not in spec or "closed" not in spec or float(spec["open"]) == float(spec["closed"]):
                 raise self.err(f"{where}.convert", "gripper_width needs distinct 'open' and 'closed' widths",
                                "open: <width when open>, closed: <width when closed>")
-        if "clip" in spec and (not isinstance(spec["clip"], list) or len(spec["clip"]) != 2):
+        if "clip" in spec and (not isinstance(spec["clip"], list) or len(spec["clip"]) != 2
+                               or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in spec["clip"])):
             raise self.err(f"{where}.clip", f"is {spec['clip']!r}", "[lo, hi]")
         opts = {k: spec[k] for k in ("quat_order", "rot6d_layout", "matrix_order", "scale", "offset", "convert",
                                      "open", "closed", "clip") if k in spec}
@@ -310,6 +317,8 @@ class _Parser:
         if raw.get("contact_force") is not None:
             fields.append(self.field_spec("contact_force", "contact_force", raw["contact_force"], 2))
         cams = raw.get("cameras") or {}
+        if not isinstance(cams, dict) or not all(isinstance(v, str) for v in cams.values()):
+            raise self.err("cameras", f"is {cams!r}", "{left: <video key>, right: <video key>}")
         if set(cams) != {"left", "right"}:
             raise self.err("cameras", f"names {sorted(cams)}", "both 'left' and 'right' (source video keys)")
         cameras: dict[str, str] = {}
@@ -324,10 +333,10 @@ class _Parser:
         if isinstance(success, dict):
             col = success.get("source")
             reduce = success.get("reduce", "any")
-            if col not in self.r.features:
+            if not isinstance(col, str) or col not in self.r.features:
                 raise self.err("success.source", f"names {col!r}, not a feature of {self.r.info_path}",
                                f"one of {', '.join(sorted(self.r.features))}")
-            if reduce not in ("any", "all", "last"):
+            if not isinstance(reduce, str) or reduce not in ("any", "all", "last"):
                 raise self.err("success.reduce", f"is {reduce!r}", "any, all or last")
             success = (col, reduce)
         elif not isinstance(success, bool):
@@ -345,15 +354,23 @@ def load_mapping_file(path: Path | str) -> dict[str, Any]:
     try:
         raw = yaml.safe_load(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as e:
-        raise FormatError(path, "", f"invalid YAML ({e})", "a YAML mapping") from None
+        raise FormatError(path, "", f"invalid YAML ({' '.join(str(e).split())})", "a YAML mapping") from None
     if not isinstance(raw, dict):
         raise FormatError(path, "", f"top level is {type(raw).__name__}", "a YAML mapping of keys")
     return raw
 
 
 def resolve_mapping(raw: dict[str, Any], reader: DatasetReader, file: str = "<mapping>") -> ResolvedMapping:
-    """Check a parsed mapping against ``reader``'s dataset (features, modality.json, shapes)."""
-    return _Parser(raw, file, reader).resolve()
+    """Check a parsed mapping against ``reader``'s dataset (features, modality.json, shapes).
+
+    Every malformed mapping is a :class:`MappingError` (or another ``DataError``); a value of a type
+    the checks above did not foresee is still refused as one, never as a raw TypeError.
+    """
+    try:
+        return _Parser(raw, file, reader).resolve()
+    except (TypeError, ValueError, AttributeError, KeyError, IndexError) as e:
+        raise MappingError(file, "", f"malformed mapping ({type(e).__name__}: {' '.join(str(e).split())})",
+                           "the mapping language of docs/data.md") from None
 
 
 def identity_mapping(reader: DatasetReader) -> dict[str, Any]:

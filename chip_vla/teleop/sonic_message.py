@@ -98,6 +98,8 @@ def _unpack_packed(body: bytes) -> dict[str, np.ndarray]:
             raise MessageError("fields", f"entry {f!r} is malformed", "{name, dtype, shape}") from None
         if dtype not in _DTYPES:
             raise MessageError(name, f"has dtype {dtype!r}", f"one of {', '.join(_DTYPES)}")
+        if any(d < 0 for d in shape) or len(shape) > 4:
+            raise MessageError(name, f"has shape {shape}", "at most 4 non-negative dimensions")
         dt = np.dtype(_DTYPES[dtype])
         if endian == "be":
             dt = dt.newbyteorder(">")

@@ -65,9 +65,29 @@ def _encode(obj: Any) -> Any:
     raise TypeError(f"cannot serialise a {type(obj).__name__} for GR00T")
 
 
+def _load_npy(data: bytes) -> np.ndarray:
+    """``np.load(allow_pickle=False)`` after checking the header's size against the bytes sent.
+
+    np.load allocates the header's shape before reading: a 100-byte reply declaring (10**12,) floats
+    would try to allocate 8 TB. The declared size must fit in what arrived.
+    """
+    fmt = np.lib.format
+    buf = io.BytesIO(data)
+    version = fmt.read_magic(buf)
+    read = {(1, 0): fmt.read_array_header_1_0, (2, 0): fmt.read_array_header_2_0}.get(version)
+    if read is None:
+        raise Gr00tSchemaError(f"npy version {version} is not supported (1.0 or 2.0)")
+    shape, _, dtype = read(buf)
+    need = int(np.prod(shape, dtype=object)) * dtype.itemsize
+    if need > len(data) - buf.tell():
+        raise Gr00tSchemaError(f"npy array declares shape {shape} ({need} bytes) but {len(data) - buf.tell()} "
+                               "bytes arrived")
+    return np.load(io.BytesIO(data), allow_pickle=False)
+
+
 def _decode(obj: dict) -> Any:
     if "__ndarray_class__" in obj:
-        return np.load(io.BytesIO(obj["as_npy"]), allow_pickle=False)
+        return _load_npy(obj["as_npy"])
     if "__ModalityConfig_class__" in obj:  # pydantic ModalityConfig -> its fields as a dict
         return json.loads(obj["as_json"])
     return obj
@@ -172,7 +192,11 @@ def gr00t_to_chip_actions(action: Any, horizon: int = CHUNK) -> np.ndarray:
                                "(the action keys of the chip_vla export's meta/modality.json)")
     out = np.zeros((horizon, layout.ACTION_DIM), np.float32)
     for k, s in ACTION_KEYS:
-        a = np.asarray(action[k], np.float32)
+        try:
+            a = np.asarray(action[k], np.float32)
+        except (TypeError, ValueError, OverflowError):
+            raise Gr00tSchemaError(f"GR00T reply field {k!r} is a {type(action[k]).__name__}, expected a numeric "
+                                   f"array of shape ({horizon}, {s.stop - s.start})") from None
         if a.ndim == 3 and a.shape[0] == 1:  # a batch of one
             a = a[0]
         width = s.stop - s.start
