@@ -140,9 +140,14 @@ class G1Sim:
         C = np.zeros((hi - lo, hi - lo))
         E = np.zeros((hi - lo, hi - lo))
         for idx, Ci, Ei in cmd.coupling:
-            ii = np.asarray(idx) - lo
-            C[np.ix_(ii, ii)] = Ci
-            E[np.ix_(ii, ii)] = Ei
+            i0, n = int(idx[0]) - lo, len(idx)
+            if n and int(idx[-1]) - int(idx[0]) == n - 1 and bool(np.all(np.diff(idx) == 1)):  # contiguous: slices
+                C[i0:i0 + n, i0:i0 + n] = Ci
+                E[i0:i0 + n, i0:i0 + n] = Ei
+            else:
+                ii = np.asarray(idx) - lo
+                C[np.ix_(ii, ii)] = Ci
+                E[np.ix_(ii, ii)] = Ei
         qa, da = self.g1.joint_qpos, self.g1.joint_dof
         qs = slice(int(qa[lo]), int(qa[hi - 1]) + 1)
         ds = slice(int(da[lo]), int(da[hi - 1]) + 1)
