@@ -11,6 +11,9 @@ Modules, one idea each:
 * :mod:`~chip_vla.chip.env` — batched plain-MuJoCo fixed-base G1 upper body (waist + arms), observations
   in the runtime's SONIC layout, rewards on the unmodified reference;
 * :mod:`~chip_vla.chip.ppo` / :mod:`~chip_vla.chip.train` — PPO with a privileged critic, resumable;
+* :mod:`~chip_vla.chip.oracle` — the analytic Hooke oracle (IK + force feed-forward through SONIC's PD):
+  the bench's ceiling and the distillation teacher;
+* :mod:`~chip_vla.chip.distill` — the supervised start: DAgger from the oracle (a departure from the paper);
 * :mod:`~chip_vla.chip.export` — ONNX in the learned-controller layout;
 * :mod:`~chip_vla.chip.evaluate` — Hooke slope and tracking error through the runtime's learned controller;
 * :mod:`~chip_vla.chip.curves` — the learning-curve figure of several runs;
