@@ -54,9 +54,16 @@ def _announce_compile() -> None:
         if path is None or not glob.glob(os.path.join(path, stem + "*.nbi")):
             missing.append(fn.py_func.__name__)
     if missing:
-        where = getattr(getattr(_KERNELS[0], "_cache", None), "cache_path", None) or "memory (no writable cache dir)"
-        print(f"chip_vla: compiling the controller step (numba, first use; cached in {where}) ...", end="",
-              file=sys.stderr, flush=True)
+        where = getattr(getattr(_KERNELS[0], "_cache", None), "cache_path", None)
+        probe = where
+        while probe and not os.path.isdir(probe):
+            probe = os.path.dirname(probe)
+        if where and probe and os.access(probe, os.W_OK):
+            note = f"first use; cached in {where}"
+        else:
+            note = (f"the cache {where or '(none)'} is not writable: compiled in memory every run; set "
+                    f"NUMBA_CACHE_DIR to a writable directory")
+        print(f"chip_vla: compiling the controller step (numba, {note}) ...", end="", file=sys.stderr, flush=True)
     _READY = True
     if missing:
         _announce_compile.t0 = time.perf_counter()  # type: ignore[attr-defined]
