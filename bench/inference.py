@@ -4,7 +4,10 @@ A chunk is the whole prediction: VL tokens once, 4 Euler steps of the DiT over 1
 un-normalisation and post-processing. Both policies are called through the same
 ``predict_action_chunk`` API on the same observation and noise.
 
-    .venv/bin/python bench/inference.py [--checkpoint runs/NAME] [--iters 200]
+    .venv/bin/python bench/inference.py [--checkpoint runs/NAME] [--iters 200] [--vision effnet|cnn]
+
+The full observation -> chunk path: with ``vision_backbone="effnet"`` the frozen EfficientNet-Lite0
+runs inside the graph on the uint8 stereo pair at the policy's image size (encoder included).
 
 Prints a table, then ONE JSON line.
 """
@@ -25,7 +28,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from chip_vla import layout  # noqa: E402
-from chip_vla.constants import BATCH_IMAGES, BATCH_INSTRUCTION, BATCH_STATE  # noqa: E402
+from chip_vla.constants import BATCH_IMAGES, BATCH_INSTRUCTION, BATCH_STATE, BATCH_STATE_HISTORY  # noqa: E402
 from chip_vla.model.checkpoint import load_policy  # noqa: E402
 from chip_vla.model.configuration_chip_vla import ChipVLAConfig  # noqa: E402
 from chip_vla.model.modeling_chip_vla import ChipVLAPolicy  # noqa: E402
@@ -52,6 +55,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", type=Path, default=None, help="run/checkpoint dir (default: fresh default config)")
     ap.add_argument("--iters", type=int, default=200)
+    ap.add_argument("--vision", choices=("effnet", "cnn"), default="effnet",
+                    help="without --checkpoint: the vision backbone of the fresh default config")
     args = ap.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -60,7 +65,9 @@ def main() -> int:
     else:
         stats = NormStats(np.full(layout.STATE_DIM, -1.0), np.full(layout.STATE_DIM, 1.0),
                           np.full(layout.ACTION_DIM, -1.0), np.full(layout.ACTION_DIM, 1.0))
-        policy = ChipVLAPolicy.create(ChipVLAConfig(), stats, ["wipe the whiteboard"])
+        vis = dict(vision_backbone="effnet", image_tokens_per_camera=9) if args.vision == "effnet" else \
+            dict(vision_backbone="cnn", image_tokens_per_camera=36)
+        policy = ChipVLAPolicy.create(ChipVLAConfig(**vis), stats, ["wipe the whiteboard"])
     policy.eval()
     cfg = policy.config
     with tempfile.TemporaryDirectory() as d:
@@ -71,6 +78,8 @@ def main() -> int:
                                            generator=g, dtype=torch.uint8),
                BATCH_STATE: torch.rand(1, cfg.state_dim, generator=g) * 2 - 1,
                BATCH_INSTRUCTION: cfg.instructions[0]}
+        if cfg.state_history:
+            obs[BATCH_STATE_HISTORY] = torch.rand(1, len(cfg.state_history), cfg.state_dim, generator=g) * 2 - 1
         noise = torch.randn(1, cfg.chunk_size, cfg.action_dim, generator=g)
         t_torch, c_torch = _timings(lambda: policy.predict_action_chunk(obs, noise=noise), args.iters)
         t_onnx, c_onnx = _timings(lambda: onnx.predict_action_chunk(obs, noise=noise), args.iters)
@@ -85,7 +94,8 @@ def main() -> int:
         "params_m": round(policy.num_parameters() / 1e6, 3),
         "parity_max_abs_diff": report["max_abs_diff"],
         "batch": 1, "chunk": cfg.chunk_size, "flow_steps": cfg.num_inference_steps, "threads": 1,
-        "image_size": cfg.image_size, "hidden_size": cfg.hidden_size, "num_layers": cfg.num_layers,
+        "image_size": cfg.image_size, "vision_backbone": cfg.vision_backbone,
+        "image_tokens_per_camera": cfg.image_tokens_per_camera, "hidden_size": cfg.hidden_size, "num_layers": cfg.num_layers,
         "target_onnx_p50_ms": TARGET_ONNX_P50_MS,
         "meets_target": bool(np.percentile(t_onnx, 50) <= TARGET_ONNX_P50_MS),
         "iters": args.iters,

@@ -2,9 +2,11 @@
 
 Records a synthetic dataset at the default resolution (or uses ``--dataset``), then runs the real
 fine-tune loop (ChunkDataset -> DataLoader -> AdamW step) for ``--steps`` steps and averages the
-logged windows after the first (warm-up) one.
+logged windows after the first (warm-up) one — twice in the same run: the default head on cached
+frozen EfficientNet-Lite0 tokens (``train_samples_per_s``; the cache is built first and its build
+time reported) and the same head with the from-scratch CNN (``train_samples_per_s_cnn``).
 
-    .venv/bin/python bench/train.py [--dataset DIR] [--steps 40] [--batch-size 64] [--num-workers 1]
+    .venv/bin/python bench/train.py --threads 1 [--dataset DIR] [--steps 40] [--batch-size 64] [--num-workers 1]
 
 Prints a table, then ONE JSON line.
 """
@@ -12,6 +14,7 @@ Prints a table, then ONE JSON line.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import tempfile
@@ -38,6 +41,8 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch default, one per core)")
     args = ap.parse_args()
     model, train = cpu_preset()
+    models = {"effnet": dataclasses.replace(model, vision_backbone="effnet", image_tokens_per_camera=9),
+              "cnn": dataclasses.replace(model, vision_backbone="cnn", image_tokens_per_camera=36)}
     train = type(train)(**{**train.__dict__, "steps": args.steps, "log_every": args.window,
                            "save_every": args.steps * args.window, "val_every": args.steps * 10,
                            "batch_size": args.batch_size or train.batch_size,
@@ -52,19 +57,34 @@ def main() -> int:
             root = make_synthetic_dataset(Path(d) / "synthetic", n_episodes=10, frames_per_episode=60,
                                           image_size=model.image_size, seed=0)
         record_s = time.perf_counter() - t0
-        data = load_training_data([root], model, train, cache_dir=Path(d) / "cache")
-        data.val = None  # throughput only
-        t0, c0 = time.perf_counter(), time.process_time()
-        finetune(Path(d) / "run", data, RunConfig(model=model, train=train), progress=False)
-        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-        rows = read_csv(Path(d) / "run" / TRAIN_CSV)
-    timed = rows[1:] or rows
-    sps = sum(r["samples_per_s"] for r in timed) / len(timed)
-    wait = sum(r["data_wait_frac"] for r in timed) / len(timed)
+        out: dict[str, dict] = {}
+        for tag, m in models.items():
+            t0 = time.perf_counter()
+            data = load_training_data([root], m, train, cache_dir=Path(d) / "cache", progress=False)
+            prep_s = time.perf_counter() - t0
+            data.val = None  # throughput only
+            torch.manual_seed(0)
+            t0, c0 = time.perf_counter(), time.process_time()
+            finetune(Path(d) / f"run_{tag}", data, RunConfig(model=m, train=train), progress=False)
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            rows = read_csv(Path(d) / f"run_{tag}" / TRAIN_CSV)
+            timed = rows[1:] or rows
+            out[tag] = {"rows": rows, "sps": sum(r["samples_per_s"] for r in timed) / len(timed),
+                        "wait": sum(r["data_wait_frac"] for r in timed) / len(timed), "wall": wall, "cpu": cpu,
+                        "prep_s": prep_s, "timed": len(timed), "load": os.getloadavg()[0]}
+    e, c = out["effnet"], out["cnn"]
+    sps, wait, wall, cpu = e["sps"], e["wait"], e["wall"], e["cpu"]
     res = {
         "train_samples_per_s": round(sps, 2),
+        "train_samples_per_s_cnn": round(c["sps"], 2),
+        "speedup_vs_cnn": round(sps / c["sps"], 2),
         "data_wait_frac": round(wait, 4),
+        "data_wait_frac_cnn": round(c["wait"], 4),
+        "feature_cache_build_s": round(e["prep_s"], 1),
         "step_s": round(train.batch_size / sps, 4),
+        "step_s_cnn": round(train.batch_size / c["sps"], 4),
+        "target_train_samples_per_s": 150,
+        "load_avg_1min_cnn": round(c["load"], 2),
         "batch_size": train.batch_size,
         "num_workers": train.num_workers,
         "torch_threads": torch.get_num_threads(),
@@ -72,15 +92,16 @@ def main() -> int:
         "device": "cuda" if torch.cuda.is_available() else "cpu",
         "image_size": model.image_size,
         "steps": args.steps,
-        "timed_steps": args.window * len(timed),
+        "timed_steps": args.window * e["timed"],
         "run_wall_s": round(wall, 1),
         "main_cpu_s_per_step": round(cpu / args.steps, 3),  # CPU time of the training process (not the workers)
         "dataset_record_s": round(record_s, 1),
         "target_data_wait_frac": 0.1,
     }
-    print(f"{'step':>6} {'samples/s':>10} {'data wait':>10}")
-    for r in rows:
-        print(f"{int(r['step']):>6} {r['samples_per_s']:>10.1f} {r['data_wait_frac']:>10.3f}")
+    print(f"{'vision':>7} {'step':>6} {'samples/s':>10} {'data wait':>10}")
+    for tag, o in out.items():
+        for r in o["rows"]:
+            print(f"{tag:>7} {int(r['step']):>6} {r['samples_per_s']:>10.1f} {r['data_wait_frac']:>10.3f}")
     print(json.dumps(res))
     return 0
 
