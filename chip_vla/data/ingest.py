@@ -39,6 +39,7 @@ from chip_vla.data.recorder import DatasetRecorder, EpisodeResult, EpisodeSpec, 
 from chip_vla.data.resample import plan_resample, resample_episode
 from chip_vla.data.schema import read_schema
 from chip_vla.data.validate import check_action_ranges, check_finite
+from chip_vla.provenance import dataset_fingerprint
 
 log = logging.getLogger(__name__)
 
@@ -177,7 +178,7 @@ def ingest(src: Path | str, out: Path | str, mapping: Path | str | dict[str, Any
         if meta is not None:
             meta.source = {"path": str(src.absolute()), "format": reader.format, "mapping": file, "raw_mapping": raw,
                            "filled": list(rm.filled), "source_fps": reader.fps, "fps": fps,
-                           "resampled": fps != reader.fps}
+                           "resampled": fps != reader.fps, "fingerprint": dataset_fingerprint(src)}
             save_chip_meta(tmp, meta)
     if short:
         log.warning("%s: %d 1-frame episode(s) ingested (source episodes %s): each makes one padded training "

@@ -18,6 +18,7 @@ from typing import Any
 from chip_vla.data.atomic import write_json_atomic
 from chip_vla.data.errors import FormatError
 from chip_vla.data.features import CameraInfo
+from chip_vla.provenance import record as provenance_record
 
 SIDECAR_PATH = "meta/chip_vla.json"
 STATS_PATH = "meta/chip_vla_stats.json"
@@ -57,6 +58,9 @@ class ChipMeta:
     failures_dropped: int = 0
     source: dict[str, Any] | None = None  # ingest provenance
     commit: dict[str, Any] | None = None  # recorder: LeRobot metadata at the last commit
+    # what wrote the dataset (chip_vla.provenance.record: git commit + dirty, constraints.txt hash), set when
+    # the dataset is created; None for datasets written before it existed
+    provenance: dict[str, Any] | None = field(default_factory=provenance_record)
 
     @property
     def success_rate(self) -> float | None:
@@ -75,6 +79,7 @@ class ChipMeta:
             d = dict(d)
             d["cameras"] = [CameraInfo.from_dict(c) for c in d.get("cameras", [])]
             d["episodes"] = [EpisodeRecord.from_dict(e) for e in d.get("episodes", [])]
+            d.setdefault("provenance", None)  # an older file: unknown, not "now"
             return cls(**d)
         except (TypeError, KeyError, ValueError) as e:
             raise FormatError(file, "", f"unreadable chip_vla metadata ({e})",

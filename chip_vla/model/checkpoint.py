@@ -31,6 +31,7 @@ from chip_vla.model.processor_chip_vla import NormStats
 
 CONFIG_NAME = "config.json"
 STATS_NAME = "normalization.json"
+PROVENANCE_NAME = "provenance.json"  # chip_vla.provenance.record of the run (git, pins, dataset fingerprints)
 WEIGHTS_NAME = "model.safetensors"
 TRAIN_STATE_NAME = "training_state.pt"
 CHECKPOINTS = "checkpoints"

@@ -9,15 +9,16 @@ the reason (``failure_mode`` ``policy_error`` / ``bad_action`` / ``nan``); the e
 
 from __future__ import annotations
 
+import json
 import os
 import time
 import traceback
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from chip_vla import layout
+from chip_vla import layout, provenance
 from chip_vla.constants import FPS
 from chip_vla.runtime.control.factory import ControllerChoice
 from chip_vla.runtime.executor import ExecutorSpec, run_all
@@ -207,6 +208,23 @@ def preflight(policy: PolicySpec, task: TaskSpec) -> None:
             source.close()
 
 
+def eval_provenance(policy: PolicySpec, assists: dict) -> dict:
+    """What made this evaluation: git, pins, assists, and the checkpoint's own provenance (its datasets)."""
+    ckpt_prov = None
+    if policy.kind == "checkpoint" and policy.checkpoint:
+        p = Path(policy.checkpoint)
+        for d in (p, p / "checkpoints" / "last", p.parent, p.parent.parent):
+            f = d / "provenance.json"
+            if f.is_file():
+                try:
+                    ckpt_prov = json.loads(f.read_text(encoding="utf-8"))
+                except (OSError, ValueError):
+                    ckpt_prov = {"unreadable": str(f)}
+                break
+    return provenance.record(assists=assists, policy=policy.name, checkpoint=policy.checkpoint,
+                             server=policy.server, checkpoint_provenance=ckpt_prov)
+
+
 def run_eval(task: TaskSpec, policy: PolicySpec, trials: int = 20, seed: int = 0, workers: int = 1,
              out_dir: str | Path | None = None, video: bool = False, progress: bool = False,
              time_limit_s: float | None = None, plot: bool = True, rrd: bool = False,
@@ -234,6 +252,7 @@ def run_eval(task: TaskSpec, policy: PolicySpec, trials: int = 20, seed: int = 0
                     controller={"backend": (controller or ControllerChoice()).name, **asdict(task.controller)},
                     per_episode=tuple(eps),
                     aggregated=Aggregated.of(eps, round(time.perf_counter() - t0, 3)), execution=execution)
+    info = replace(info, provenance=eval_provenance(policy, info.assists))
     if out is not None:
         info.write(out / "eval_info.json")
         if plot:

@@ -112,6 +112,9 @@ class EvalInfo:
     # where the trials ran: executor ('local' | 'ray'), workers, retries (resubmissions after a worker
     # died), attempts {episode_ix: n} of the retried trials, worker_lost [episode_ix, ...]
     execution: dict | None = None
+    # chip_vla.provenance.record: git commit + dirty, constraints.txt hash, assists, the checkpoint and the
+    # provenance it was trained with (its datasets' fingerprints)
+    provenance: dict | None = None
 
     def to_dict(self) -> dict:
         d = asdict(self)

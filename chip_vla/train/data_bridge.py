@@ -31,6 +31,7 @@ class TrainingData:
     instructions: list[str]
     source: str  # names the dataset(s) in error messages
     stored_image_size: int | None = None  # the datasets' stored image side [px] (the image path's middle size)
+    roots: tuple[Path, ...] = ()  # the dataset folders (their fingerprints go into the run's provenance)
 
 
 def load_training_data(roots: list[Path], model_cfg: ChipVLAConfig, train_cfg: TrainConfig,
@@ -50,7 +51,7 @@ def load_training_data(roots: list[Path], model_cfg: ChipVLAConfig, train_cfg: T
     instructions = list(dict.fromkeys(list(train.instructions) + (list(val.instructions) if val else [])))
     stored = train.stored_size[0] if train.stored_size and train.stored_size[0] == train.stored_size[1] else None
     data = TrainingData(train=train, val=val, stats=stats, instructions=instructions, source=source,
-                        stored_image_size=stored)
+                        stored_image_size=stored, roots=tuple(Path(r) for r in roots))
     check_features(data, model_cfg)
     if model_cfg.vision_backbone == "effnet" and train_cfg.feature_cache:
         from chip_vla.train.feature_cache import FeatureCacheConfig, FeatureView, build_or_open

@@ -28,6 +28,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from chip_vla import constants as C
+from chip_vla import provenance
 from chip_vla.model import checkpoint as ck
 from chip_vla.model.configuration_chip_vla import RunConfig
 from chip_vla.model.errors import CheckpointError, ConfigError, OutputExistsError
@@ -190,6 +191,9 @@ def finetune(out: str | Path, data: TrainingData, run_cfg: RunConfig, resume: bo
     unknown = sorted(set(data.instructions) - set(policy.config.instructions))
     if unknown and policy.config.text_encoder == "learned":
         raise ConfigError(f"{out}: the data has instructions the run's learned table lacks: {unknown[:3]}")
+    if main:  # what made this run: git state, pins, dataset fingerprints (chip_vla.provenance)
+        ck.write_json(out / ck.PROVENANCE_NAME, provenance.record(datasets=data.roots,
+                                                                  resumed=start_ckpt is not None))
     if main and not saved_cfg_path.exists():
         ck.write_json(saved_cfg_path, run_cfg.to_dict())
         ck.write_json(out / ck.STATS_NAME, policy.stats.to_dict())
@@ -293,6 +297,8 @@ def _save_checkpoint(acc, out: Path, policy: ChipVLAPolicy, opt, sched, run_cfg:
     acc.wait_for_everyone()
     if acc.is_main_process:
         ck.save_model_files(tmp, policy, run_cfg)
+        if (out / ck.PROVENANCE_NAME).is_file():
+            shutil.copy2(out / ck.PROVENANCE_NAME, tmp / ck.PROVENANCE_NAME)
         ck.save_training_state(tmp, {"step": step, "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
                                      "num_processes": acc.num_processes})
         ck.publish_dir(tmp, root / name)
