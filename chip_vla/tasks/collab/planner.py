@@ -46,7 +46,7 @@ class RobotGeometry:
     shoulders: tuple[tuple[float, float, float], ...] = ((0.0, 0.10, 0.29), (0.0, -0.10, 0.29))
     max_reach: float = 0.52  # the controller's reach sphere radius [m]
     reach_margin: float = 0.05  # plan this far inside it [m]
-    comfort_reach: float = 0.43  # preferred shoulder-wrist distance [m]
+    comfort_reach: float = 0.40  # preferred shoulder-wrist distance [m]
     knees: tuple[tuple[float, float, float], ...] = ((0.13, 0.12, -0.42), (0.13, -0.12, -0.42))
     body_front: tuple[tuple[float, float, float], ...] = ((0.12, 0.0, 0.0), (0.12, 0.0, 0.25))  # pelvis, chest
     head: tuple[float, float, float] = (0.0, 0.0, 0.394)  # head 3-point site
@@ -60,7 +60,7 @@ class GraspConfig:
     compliance: float = 0.04  # commanded 1/k of all four hands [m/N]; 0 = the stiffest mode
     k_max: float = 4000.0  # stiffness at 1/k = 0 [N/m] (controller ImpedanceConfig.k_max)
     max_force: float = 40.0  # spring force bound per hand [N] (controller ImpedanceConfig.max_force)
-    penetration: float = 0.06  # wrist targets this far inside the surface [m]
+    penetration: float = 0.10  # wrist targets this far inside the surface [m]
     friction: float = 1.5  # contact friction coefficient (MuJoCo: the larger of hand 1.5 / object)
     safety: float = 1.5  # cone usage at most 1/safety
     knee_margin: float = 0.10  # knees / pelvis front at least this far from the object [m]

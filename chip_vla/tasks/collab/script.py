@@ -34,9 +34,9 @@ class ScriptConfig:
     touch_s: float = 1.0
     grasp_s: float = 1.0
     squeeze_s: float = 1.0  # wait with the squeeze on before lifting
-    lift_s: float = 2.5
+    lift_s: float = 4.0
     lift_m: float = 0.18  # wrist targets up by this much [m]
-    head_lift_m: float = 0.03  # head target up by this much (pelvis height +3 cm) [m]
+    head_lift_m: float = 0.0  # head target up by this much (pelvis height +3 cm) [m]
     crouch_m: float = 0.03  # head target this much lower while grasping [m]
     hold_s: float = 5.0  # the success window [s]
     transport_m: float = 0.0  # carry the object this far along world +y after the hold (0: no transport) [m]
@@ -125,6 +125,7 @@ def robot_timeline(start: GlobalTargets, start_pelvis: tuple[np.ndarray, float],
     def uncarry(p: np.ndarray) -> np.ndarray:
         return p0 + (np.asarray(p) - pel1) @ Rd
 
+    # level wrists, hand x (the fingers) along the robot's forward: the squeeze axis (trial.PUSH_AXIS)
     default_rot = start.wrist_rot if start.wrist_rot is not None else np.tile(yaw_matrix(yaw0), (2, 1, 1))
     # raise: the wrists to their ready points (further out than the pre-grasp, at grasp height) before walking
     ready_w = plan.pregrasp + cfg.ready_m * plan.normals

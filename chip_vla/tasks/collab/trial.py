@@ -33,23 +33,10 @@ from chip_vla.tasks.results import EpisodeResult
 
 LEG_WORDS = ("hip", "knee", "ankle", "pelvis")
 PALM_AXIS = np.array([0.0, 1.0, 0.0])  # hand-frame palm normal (box_lift's unidirectional axis)
-
-
-def push_axis(g1: G1Model) -> np.ndarray:
-    """Hand-frame direction of the robot's forward (root +x) at the keyframe's wrist orientation (both hands).
-
-    The script keeps that orientation (root frame), so the unidirectional compliance along this axis is
-    along the squeeze (the robots push the object's faces forward) and stiff across it (no sag under the weight).
-    """
-    d = mujoco.MjData(g1.model)
-    d.qpos[:] = g1.home_qpos
-    mujoco.mj_kinematics(g1.model, d)
-    Rp = d.xmat[g1.root_body].reshape(3, 3)
-    axes = [(Rp.T @ d.site_xmat[g1.site(s)].reshape(3, 3)).T @ np.array([1.0, 0.0, 0.0])
-            for s in ("left_wrist", "right_wrist")]
-    a = np.mean(axes, axis=0)
-    a[1] = 0.0  # the hands mirror each other across y
-    return a / np.linalg.norm(a)
+# The script commands level wrists (hand x = the robot's forward, :func:`robot_timeline`), so the squeeze is
+# along hand x: the unidirectional compliance acts there and the weight (vertical) and sideways slips meet
+# the stiff directions. (An axis 45 deg off this makes the squeeze half stiff: K_xx = (k + k_max) / 2.)
+PUSH_AXIS = np.array([1.0, 0.0, 0.0])
 
 
 @dataclass(frozen=True)
@@ -107,7 +94,6 @@ class CollabWorld:
         self.obj_qpos = int(m.jnt_qposadr[m.body_jntadr[self.obj_body]])
         self.ped_bodies = [b for b in range(m.nbody) if m.body(b).name.startswith(PEDESTAL_BODY)]
         self.ped_pos0 = {b: m.body_pos[b].copy() for b in self.ped_bodies}
-        self.push_axis = push_axis(self.g1)
 
 
 def _tilt(R: np.ndarray) -> float:
@@ -129,7 +115,7 @@ def run_collab_trial(world: CollabWorld, seed: int, episode_ix: int = 0, video: 
     q[world.obj_qpos:world.obj_qpos + 3] = obj.pos
     q[world.obj_qpos + 3:world.obj_qpos + 7] = [np.cos(obj.yaw / 2), 0.0, 0.0, np.sin(obj.yaw / 2)]
     sim.home_qpos = q
-    imp = ImpedanceConfig(unidirectional=cfg.unidirectional, axis=tuple(world.push_axis))
+    imp = ImpedanceConfig(unidirectional=cfg.unidirectional, axis=tuple(PUSH_AXIS))
     ccfg = ControllerConfig(impedance=imp)
     gcfgs = [GlobalTrackingConfig(noise=PoseNoiseConfig(**{**cfg.noise.describe(), "seed": seed * 2 + i}))
              for i in range(2)]
