@@ -31,8 +31,8 @@ def _check_plan(obj: CollabObject, cfg: GraspConfig) -> None:
     for p in pts:
         assert abs(obj.signed_distance(p)) < 1e-6
     for r in plan.robots:
-        for g in r.grasp:
-            assert obj.signed_distance(g) == pytest.approx(-cfg.penetration, abs=1e-6)
+        for g, c, n in zip(r.grasp, r.contacts, r.normals, strict=True):
+            assert np.allclose(g, c - cfg.penetration * n) and obj.signed_distance(g) < 0
     # force and torque balance: squeeze + friction + gravity = 0
     f = plan.squeeze_force
     total = (-f * nrm + plan.friction_forces).sum(0) + np.array([0, 0, -obj.mass * 9.81])
