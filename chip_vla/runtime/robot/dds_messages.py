@@ -137,25 +137,25 @@ def _from_wire(data: bytes, split: tuple[int, int], size: int, dtype: np.dtype, 
     return np.frombuffer(bytearray(c), dtype=dtype).reshape(())
 
 
-def lowcmd_to_wire(rec: np.ndarray, set_crc: bool = True) -> bytes:
-    """Header + XCDR bytes of a ``LowCmd_`` record (sets its ``crc`` first unless ``set_crc`` is False)."""
-    if set_crc:
-        rec["crc"] = message_crc(rec)
-    return _to_wire(rec, _LOWCMD_SPLIT)
+def _wire_codec(split: int, size: int, dtype: np.dtype, name: str):
+    """The (to_wire, from_wire) pair of one message type: ``to_wire(rec, set_crc=True)`` gives header + XCDR
+    bytes (setting the record's ``crc`` first unless ``set_crc`` is False); ``from_wire(data)`` the record."""
+
+    def to_wire(rec: np.ndarray, set_crc: bool = True) -> bytes:
+        if set_crc:
+            rec["crc"] = message_crc(rec)
+        return _to_wire(rec, split)
+
+    def from_wire(data: bytes) -> np.ndarray:
+        return _from_wire(data, split, size, dtype, name)
+
+    to_wire.__doc__ = f"Header + XCDR bytes of a ``{name}`` record (sets its ``crc`` first unless ``set_crc`` is False)."
+    from_wire.__doc__ = f"The ``{name}`` record of header + XCDR bytes (:class:`MessageError` if malformed)."
+    return to_wire, from_wire
 
 
-def lowcmd_from_wire(data: bytes) -> np.ndarray:
-    return _from_wire(data, _LOWCMD_SPLIT, LOWCMD_WIRE_SIZE, LOWCMD_DTYPE, "LowCmd_")
-
-
-def lowstate_to_wire(rec: np.ndarray, set_crc: bool = True) -> bytes:
-    if set_crc:
-        rec["crc"] = message_crc(rec)
-    return _to_wire(rec, _LOWSTATE_SPLIT)
-
-
-def lowstate_from_wire(data: bytes) -> np.ndarray:
-    return _from_wire(data, _LOWSTATE_SPLIT, LOWSTATE_WIRE_SIZE, LOWSTATE_DTYPE, "LowState_")
+lowcmd_to_wire, lowcmd_from_wire = _wire_codec(_LOWCMD_SPLIT, LOWCMD_WIRE_SIZE, LOWCMD_DTYPE, "LowCmd_")
+lowstate_to_wire, lowstate_from_wire = _wire_codec(_LOWSTATE_SPLIT, LOWSTATE_WIRE_SIZE, LOWSTATE_DTYPE, "LowState_")
 
 
 # ----------------------------------------------------------------------------- checks
