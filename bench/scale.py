@@ -62,10 +62,19 @@ def _eval(task, trials: int, limit: float, executor, out: Path):
                     time_limit_s=limit, plot=False, out_dir=out, executor=executor)
 
 
-def _same(a, b) -> bool:
-    ca = {e.seed: {k: v for k, v in e.comparable().items() if k != "episode_ix"} for e in a.per_episode}
-    cb = {e.seed: {k: v for k, v in e.comparable().items() if k != "episode_ix"} for e in b.per_episode}
-    return all(ca[s] == cb[s] for s in cb) and set(cb) <= set(ca)
+def _per_seed(eval_dir: Path) -> dict[int, dict]:
+    """The per-episode results of an eval_info.json without timings and trial positions."""
+    from chip_vla.tasks.results import TIMING_FIELDS
+
+    d = json.loads((eval_dir / "eval_info.json").read_text())
+    return {e["seed"]: {k: v for k, v in e.items() if k not in TIMING_FIELDS and k != "episode_ix"}
+            for e in d["per_episode"]}
+
+
+def _same(ref_dir: Path, other_dir: Path) -> bool:
+    """Every trial of ``other_dir`` has the result of the same seed in ``ref_dir``."""
+    a, b = _per_seed(ref_dir), _per_seed(other_dir)
+    return set(b) <= set(a) and all(a[s] == b[s] for s in b)
 
 
 def _free_port() -> int:
@@ -86,23 +95,37 @@ def _pids_with(marker: str) -> list[int]:
     return [p for p in out if p != os.getpid()]
 
 
-def multinode(task, trials: int, limit: float, local, out: Path) -> dict:
-    """Head + one more node on localhost (1 CPU each); ``trials`` trials through ``--ray-address``."""
+def _ray_start(args: list[str], env: dict) -> None:
+    for _attempt in range(3):  # a loaded machine can miss the node registration timeout
+        r = subprocess.run(args, env=env, capture_output=True, text=True, timeout=240)
+        if r.returncode == 0:
+            return
+        time.sleep(5)
+    tail = [ln for ln in (r.stderr + r.stdout).splitlines() if ln.strip()][-1:]
+    raise RuntimeError(f"{' '.join(args[1:3])} failed 3 times: {tail}")
+
+
+def multinode(task, trials: int, limit: float, local_dir: Path, out: Path) -> dict:
+    """Head + one more node on localhost (1 CPU each); ``trials`` trials through ``--ray-address``.
+
+    Token authentication is off for this localhost cluster (``RAY_AUTH_MODE=disabled`` for the two
+    ``ray start`` and this driver): with Ray 2.60's default a second ``ray start`` on a loaded
+    machine failed with InvalidAuthToken. A real cluster keeps tokens (docs/scale.md).
+    """
     from chip_vla.runtime.executor import ExecutorSpec
 
     ray_bin = str(Path(sys.executable).with_name("ray"))
     temp = Path(f"/tmp/chip_vla_scale_{os.getpid()}")  # its path marks the processes this run starts
     shutil.rmtree(temp, ignore_errors=True)
     port = _free_port()
+    os.environ["RAY_AUTH_MODE"] = "disabled"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HERE), str(REPO)]), RAY_DISABLE_USAGE_STATS="1")
     addr = f"127.0.0.1:{port}"
     t0 = time.perf_counter()
     try:
-        subprocess.run([ray_bin, "start", "--head", f"--port={port}", "--num-cpus=1", "--include-dashboard=false",
-                        f"--temp-dir={temp}", "--disable-usage-stats"], env=env, check=True, capture_output=True,
-                       timeout=180)
-        subprocess.run([ray_bin, "start", f"--address={addr}", "--num-cpus=1", "--disable-usage-stats"], env=env,
-                       check=True, capture_output=True, timeout=180)
+        _ray_start([ray_bin, "start", "--head", f"--port={port}", "--num-cpus=1", "--include-dashboard=false",
+                    f"--temp-dir={temp}", "--disable-usage-stats"], env)
+        _ray_start([ray_bin, "start", f"--address={addr}", "--num-cpus=1", "--disable-usage-stats"], env)
         start_s = time.perf_counter() - t0
         import ray
 
@@ -124,7 +147,7 @@ def multinode(task, trials: int, limit: float, local, out: Path) -> dict:
             except ProcessLookupError:
                 pass
     ok = len(nodes) == 2 and info.aggregated.n_episodes == trials and not info.execution["worker_lost"] \
-        and _same(local, info)
+        and _same(local_dir, out)
     return {"multinode_ok": ok, "multinode_nodes": len(nodes), "multinode_trials": trials,
             "multinode_start_s": round(start_s, 1), "multinode_run_s": info.execution["run_s"],
             "multinode_trials_per_min": round(trials / info.execution["run_s"] * 60, 3),
@@ -138,6 +161,8 @@ def main() -> int:
     ap.add_argument("--time-limit", type=float, default=60.0, help="sim seconds per trial")
     ap.add_argument("--multinode-trials", type=int, default=4, help="0 skips the 2-node run")
     ap.add_argument("--out", default=str(REPO / "runs" / "bench_scale"))
+    ap.add_argument("--multinode-only", action="store_true",
+                    help="only the 2-node run, checked against OUT/local/eval_info.json of an earlier run")
     a = ap.parse_args()
     os.environ["PYTHONPATH"] = os.pathsep.join(p for p in [str(HERE), os.environ.get("PYTHONPATH", "")] if p)
     sys.path.insert(0, str(HERE))
@@ -147,23 +172,28 @@ def main() -> int:
     task, out = load_task(a.task), Path(a.out)
     rows, fig = [], {}
     load0 = os.getloadavg()
-    local = _eval(task, a.trials, a.time_limit, ExecutorSpec(kind="local", workers=2), out / "local")
-    load1 = os.getloadavg()
-    ray_info = _eval(task, a.trials, a.time_limit, ExecutorSpec(kind="ray", workers=2), out / "ray")
-    load2 = os.getloadavg()
-    lx, rx = local.execution, ray_info.execution
-    fig["eval_trials_per_min_local"] = round(a.trials / lx["run_s"] * 60, 3)
-    fig["eval_trials_per_min_ray"] = round(a.trials / rx["run_s"] * 60, 3)
-    fig["ratio_ray_over_local"] = round(fig["eval_trials_per_min_ray"] / fig["eval_trials_per_min_local"], 3)
-    fig["ray_init_s"] = rx["init_s"]
-    fig["results_equal"] = _same(local, ray_info)
-    fig["trials"], fig["sim_s_per_trial"] = a.trials, min(e.time_s for e in local.per_episode)
-    rows += [("local, 2 workers", lx["run_s"], fig["eval_trials_per_min_local"], load0, load1),
-             ("ray, 2 CPUs", rx["run_s"], fig["eval_trials_per_min_ray"], load1, load2)]
+    if not a.multinode_only:
+        local = _eval(task, a.trials, a.time_limit, ExecutorSpec(kind="local", workers=2), out / "local")
+        load1 = os.getloadavg()
+        ray_info = _eval(task, a.trials, a.time_limit, ExecutorSpec(kind="ray", workers=2), out / "ray")
+        load2 = os.getloadavg()
+        lx, rx = local.execution, ray_info.execution
+        fig["eval_trials_per_min_local"] = round(a.trials / lx["run_s"] * 60, 3)
+        fig["eval_trials_per_min_ray"] = round(a.trials / rx["run_s"] * 60, 3)
+        fig["ratio_ray_over_local"] = round(fig["eval_trials_per_min_ray"] / fig["eval_trials_per_min_local"], 3)
+        fig["ray_init_s"] = rx["init_s"]
+        fig["results_equal"] = _same(out / "local", out / "ray")
+        fig["trials"], fig["sim_s_per_trial"] = a.trials, min(e.time_s for e in local.per_episode)
+        rows += [("local, 2 workers", lx["run_s"], fig["eval_trials_per_min_local"], load0, load1),
+                 ("ray, 2 CPUs", rx["run_s"], fig["eval_trials_per_min_ray"], load1, load2)]
     if a.multinode_trials > 0:
-        fig.update(multinode(task, a.multinode_trials, a.time_limit, local, out / "multinode"))
-        rows.append((f"ray, 2 nodes x 1 CPU ({a.multinode_trials} trials)", fig["multinode_run_s"],
-                     fig["multinode_trials_per_min"], load2, os.getloadavg()))
+        load2 = os.getloadavg()
+        try:
+            fig.update(multinode(task, a.multinode_trials, a.time_limit, out / "local", out / "multinode"))
+            rows.append((f"ray, 2 nodes x 1 CPU ({a.multinode_trials} trials)", fig["multinode_run_s"],
+                         fig["multinode_trials_per_min"], load2, os.getloadavg()))
+        except Exception as e:  # noqa: BLE001 - reported in the JSON line, the other figures stand
+            fig.update(multinode_ok=False, multinode_error=f"{type(e).__name__}: {e}"[:400])
     fig["loadavg_1min_start_end"] = [round(load0[0], 2), round(os.getloadavg()[0], 2)]
     print(f"\n{a.trials} trials of {a.task}, {a.time_limit:.0f} s sim each (HoldPolicy), seeds 1000..")
     print("| executor | first submit -> last result [s] | trials/min | load 1/5/15 min before -> after |")
@@ -171,8 +201,9 @@ def main() -> int:
     for name, s, per_min, l0, l1 in rows:
         print(f"| {name} | {s:.1f} | {per_min:.2f} | {l0[0]:.1f}/{l0[1]:.1f}/{l0[2]:.1f} -> "
               f"{l1[0]:.1f}/{l1[1]:.1f}/{l1[2]:.1f} |")
-    print(f"ray_init_s {fig['ray_init_s']}, ratio ray/local {fig['ratio_ray_over_local']}, "
-          f"results equal {fig['results_equal']}")
+    if "ray_init_s" in fig:
+        print(f"ray_init_s {fig['ray_init_s']}, ratio ray/local {fig['ratio_ray_over_local']}, "
+              f"results equal {fig['results_equal']}")
     print(json.dumps(fig))
     return 0
 

@@ -47,6 +47,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "in meta/chip_vla.json as info.action_noise); default 0 (off)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_executor_arguments(p)
+    p.add_argument("--shards", action="store_true",
+                   help="each worker writes its own LeRobot v3.0 shard under OUT.shards/ (storage every worker sees) "
+                        "and the shards are merged into OUT with LeRobot's aggregation at the end (docs/scale.md); "
+                        "default: frames travel to this process, which writes OUT")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -96,6 +100,8 @@ def run(args: argparse.Namespace) -> int:
     from chip_vla.data.atomic import atomic_output_dir
 
     try:
+        if args.shards:
+            return _sharded(source, args, cfg, executor)
         with (atomic_output_dir(args.out, overwrite=True, kind="dataset") if args.overwrite
               else contextlib.nullcontext(args.out)) as where:
             s = record_episodes(source, where, args.episodes, cfg, resume=args.resume,
@@ -120,6 +126,23 @@ def run(args: argparse.Namespace) -> int:
           f"{'on' if task.grasp.assist else 'off'}")
     if s.episodes < args.episodes:
         print(f"chip-vla collect: only {s.episodes} of {args.episodes} episodes (the expert failed too often); "
+              f"--keep-failures keeps failed ones", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _sharded(source, args: argparse.Namespace, cfg, executor) -> int:
+    """``--shards``: per-worker shards on the executor, merged with LeRobot's aggregation."""
+    from chip_vla.data.pool import ProcessPool
+    from chip_vla.data.shards import record_sharded
+
+    pool = executor if executor is not None else ProcessPool(1)
+    r = record_sharded(source, args.out, args.episodes, cfg, pool, resume=args.resume,
+                       on_shard=lambda d: print(f"shard {d['root']}: {d['episodes']} episodes "
+                                                f"({d['written']} written now)", file=sys.stderr))
+    print(f"{r['merged']}: {r['episodes']} episodes merged from {len(r['shards'])} shards (lerobot aggregate_datasets)")
+    if r["episodes"] < args.episodes:
+        print(f"chip-vla collect: only {r['episodes']} of {args.episodes} episodes (the expert failed too often); "
               f"--keep-failures keeps failed ones", file=sys.stderr)
         return 1
     return 0
