@@ -1,0 +1,317 @@
+"""Fault injection (issue 17): closed-loop faults and disturbances in sim, and decoder fuzzing.
+
+Closed loop: a ``TaskEnv`` episode driven by :class:`~chip_vla.runtime.rollout.PolicyRunner` whose chunks
+come over ZMQ (tcp loopback) from a real :class:`~chip_vla.runtime.serving.policy_server.PolicyServer`.
+The served policy is the task's **scripted expert** (``ServedExpert``: privileged, sim only; its
+current action repeated as a 16-step chunk, one executed per query) — a named stand-in for a learned
+policy, so that a disturbed episode can still succeed. Faults (sim time, seconds from reset):
+
+* ``latency_spikes``: the server stalls 0.2, 1.0 and 2.0 s (longer than the client's timeout);
+* ``server_death``: the server is stopped for 3 s and a new one started on the same port;
+* ``camera_freeze`` / ``camera_drop``: the stereo render returns the last frame / raises, for 3 s;
+* ``nan_state``: the state sent to the server carries a NaN for 1 s (the server refuses it);
+* ``compliance_jump``: once the wiping hand touches, its 1/k is forced to 0 for 1 s, then to 0.05;
+* ``push_20n_wiping_hand`` (mid-wipe, 1 s), ``torso_shove_40n`` (0.5 s) and ``box_1.5x_mass``
+  (box_lift with the box's mass range x1.5): disturbances, run until the task ends (success reported;
+  at most 45 s of sim time).
+
+A fault is *survived* when the episode did not crash or fall and the peak hand contact force stayed
+below the task's grasp-break limit; the runner's record (errors it held through) is printed.
+Fuzzing: every decoder of ``tests/fuzz_targets.py`` gets ``--fuzz-examples`` hypothesis examples.
+
+Prints a table, then one JSON line: ``faults_injected``, ``faults_survived``, ``falls``,
+``max_contact_force_n``, ``hypothesis_examples_min`` (+ per scenario details).
+``--soak S`` is not implemented here (see the report of issue 17). Usage: ``python bench/faults.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import json
+import os
+import socket
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "tests"))
+
+import numpy as np  # noqa: E402
+
+from chip_vla import layout  # noqa: E402
+from chip_vla.runtime.serving.policy_protocol import Schema  # noqa: E402
+
+CLIENT_TIMEOUT_S = 0.15
+UNTIL_DONE_CAP_S = 45.0  # disturbances run to the verdict, at most this long (the experts succeed in 19-24 s)
+
+
+class ServedExpert:
+    """The task's scripted expert as a served chunk policy (privileged: it reads the sim; bench only)."""
+
+    def __init__(self, expert: Any, schema: Schema) -> None:
+        self.expert, self.schema, self.calls = expert, schema, 0
+        self.obs: Any = None  # the env observation of the current step (set by the loop)
+        self.stall_s = 0.0  # > 0: sleep this long per request (a stalled server)
+
+    def predict_action_chunk(self, obs: dict[str, Any], noise: Any = None) -> np.ndarray:
+        if self.stall_s > 0:
+            time.sleep(self.stall_s)
+        state = np.asarray(obs["state"], np.float32)
+        if not np.any(state):  # the runner's warm-up query (blank observation): do not advance the script
+            return np.zeros((1, self.schema.chunk, layout.ACTION_DIM), np.float32)
+        self.calls += 1
+        a = np.asarray(self.expert.select_action(self.obs), np.float32)
+        return np.repeat(a[None, None], self.schema.chunk, axis=1)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclasses.dataclass
+class Scenario:
+    name: str
+    task: str = "hold_and_wipe"
+    sim_s: float = 12.0  # episode length unless the task ends first
+    until_done: bool = False  # disturbances: run to the task's verdict (<= its time limit)
+    hook: Callable[[Any, dict[str, Any]], None] | None = None  # called before every step with (env, ctx)
+    mass_scale: float = 1.0
+
+
+def _window(t: float, t0: float, t1: float) -> bool:
+    return t0 <= t < t1
+
+
+def _latency(env: Any, ctx: dict[str, Any]) -> None:
+    t = env.time_s
+    spikes = ((3.0, 0.2), (5.0, 1.0), (7.0, 2.0))
+    ctx["served"].stall_s = next((CLIENT_TIMEOUT_S * 2 for t0, d in spikes if _window(t, t0, t0 + d)), 0.0)
+
+
+def _death(env: Any, ctx: dict[str, Any]) -> None:
+    t = env.time_s
+    if _window(t, 4.0, 7.0) and ctx["server"] is not None:
+        ctx["server"].stop()
+        ctx["server"] = None
+        ctx.setdefault("events", []).append(f"t={t:.2f}s server stopped")
+    elif t >= 7.0 and ctx["server"] is None:
+        ctx["server"] = ctx["start_server"]()
+        ctx.setdefault("events", []).append(f"t={t:.2f}s server restarted")
+
+
+def _camera(mode: str) -> Callable[[Any, dict[str, Any]], None]:
+    def hook(env: Any, ctx: dict[str, Any]) -> None:
+        if "real_render" not in ctx:
+            ctx["real_render"] = env.render_stereo
+            ctx["last_frame"] = None
+
+            def render() -> dict[str, np.ndarray]:
+                if _window(env.time_s, 4.0, 7.0):
+                    if mode == "drop":
+                        raise RuntimeError("camera frame dropped (injected)")
+                    if ctx["last_frame"] is not None:
+                        return ctx["last_frame"]
+                ctx["last_frame"] = ctx["real_render"]()
+                return ctx["last_frame"]
+
+            env.render_stereo = render
+    return hook
+
+
+def _nan_state(env: Any, ctx: dict[str, Any]) -> None:
+    ctx["nan"] = _window(env.time_s, 5.0, 6.0)
+
+
+def _compliance_jump(env: Any, ctx: dict[str, Any]) -> None:
+    runner, t = ctx["runner"], env.time_s
+    if "touch_t" not in ctx and float(env.last_contact[1]) > 1.0:
+        ctx["touch_t"] = t
+        ctx.setdefault("events", []).append(f"t={t:.2f}s wiping hand in contact: 1/k forced to 0, then 0.05")
+    t0 = ctx.get("touch_t")
+    left = float(env.spec.compliance.left)
+    if t0 is None:
+        return
+    runner.cfg = dataclasses.replace(runner.cfg, compliance_override=(left, 0.0) if t < t0 + 1.0 else
+                                     (left, 0.05) if t < t0 + 4.0 else None)
+
+
+def _force(body: str, f_world: tuple[float, float, float], start: str | float, dur_s: float) -> Callable:
+    def hook(env: Any, ctx: dict[str, Any]) -> None:
+        import mujoco
+
+        t = env.time_s
+        if start == "contact" and "t0" not in ctx and float(env.last_contact[1]) > 1.0:
+            ctx["t0"] = t + 1.0  # one second into the wipe
+        t0 = ctx.get("t0") if start == "contact" else float(start)
+        b = mujoco.mj_name2id(env.m, mujoco.mjtObj.mjOBJ_BODY, body)
+        on = t0 is not None and _window(t, t0, t0 + dur_s)
+        env.d.xfrc_applied[b, :3] = f_world if on else (0.0, 0.0, 0.0)
+        if on and not ctx.get("logged"):
+            ctx["logged"] = True
+            ctx.setdefault("events", []).append(f"t={t:.2f}s {np.linalg.norm(f_world):.0f} N on {body} for {dur_s} s")
+    return hook
+
+
+SCENARIOS = [
+    Scenario("baseline"),
+    Scenario("latency_spikes", hook=_latency),
+    Scenario("server_death", hook=_death),
+    Scenario("camera_freeze", hook=_camera("freeze")),
+    Scenario("camera_drop", hook=_camera("drop")),
+    Scenario("nan_state", hook=_nan_state),
+    Scenario("compliance_jump", sim_s=14.0, hook=_compliance_jump),
+    Scenario("push_20n_wiping_hand", until_done=True, hook=_force("right_wrist_yaw_link", (-20.0, 0.0, 0.0),
+                                                                  "contact", 1.0)),
+    Scenario("torso_shove_40n", until_done=True, hook=_force("torso_link", (0.0, 40.0, 0.0), 5.0, 0.5)),
+    Scenario("box_1.5x_mass", task="box_lift", until_done=True, mass_scale=1.5),
+]
+
+
+def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
+    from chip_vla.runtime.rollout import PolicyRunner, RunnerConfig
+    from chip_vla.runtime.serving.policy_client import PolicyClient
+    from chip_vla.runtime.serving.policy_server import PolicyServer
+    from chip_vla.tasks import load_task
+    from chip_vla.tasks.env import TaskEnv
+    from chip_vla.tasks.policy import make_expert
+
+    task = load_task(sc.task)
+    if sc.mass_scale != 1.0:
+        r = task.scene.box_mass_kg
+        task = dataclasses.replace(task, scene=dataclasses.replace(
+            task.scene, box_mass_kg=dataclasses.replace(r, lo=r.lo * sc.mass_scale, hi=r.hi * sc.mass_scale)))
+    env = TaskEnv(task, render=True)
+    obs = env.reset(seed)
+    expert = make_expert(task)
+    expert.reset(env, seed)
+    schema = Schema(image_size=32, instructions=(task.instruction,))
+    served = ServedExpert(expert, schema)
+    port = _free_port()
+
+    def start_server() -> PolicyServer:
+        return PolicyServer(served, f"tcp://127.0.0.1:{port}", schema=schema, name="served-expert", poll_ms=10).start()
+
+    ctx: dict[str, Any] = {"served": served, "start_server": start_server, "server": start_server()}
+    client = PolicyClient(f"tcp://127.0.0.1:{port}", timeout_s=CLIENT_TIMEOUT_S, schema=schema)
+    runner = PolicyRunner(client, schema, "served-expert", RunnerConfig(n_action_steps=1))
+    ctx["runner"] = runner
+    runner.reset(env, seed)
+    limit = min(task.time_limit_s, UNTIL_DONE_CAP_S) if sc.until_done else sc.sim_s
+    t_wall = time.perf_counter()
+    crashed, res = None, None
+    try:
+        while env.time_s < limit:
+            if sc.hook is not None:
+                sc.hook(env, ctx)
+            served.obs = obs
+            run_obs = obs
+            if ctx.get("nan"):
+                st = np.array(obs.state, dtype=np.float64)
+                st[0] = np.nan
+                run_obs = dataclasses.replace(obs, state=st)
+            res = env.step(runner.select_action(run_obs))
+            obs = res.obs
+            if res.done:
+                break
+    except Exception as e:  # noqa: BLE001 - a crash is a result of the bench, not its end
+        crashed = f"{type(e).__name__}: {e}"
+    finally:
+        if ctx["server"] is not None:
+            ctx["server"].stop()
+        client.close()
+        runner.close()
+    mode = res.failure_mode if res is not None else None
+    peak = float(np.max(env.contact_peak))
+    limit_n = float(task.grasp.break_force_n)
+    fell = mode == "fell"
+    out = {"scenario": sc.name, "task": sc.task, "seed": seed, "sim_s": round(env.time_s, 2),
+           "wall_s": round(time.perf_counter() - t_wall, 1), "crashed": crashed, "fell": fell,
+           "failure_mode": mode, "success": bool(res.success) if res is not None else False,
+           "max_contact_force_n": round(peak, 2), "break_limit_n": limit_n,
+           "runner_errors": runner.stats["n_errors"], "record": runner.stats["errors"][:3] + ctx.get("events", []),
+           "expert_calls": served.calls}
+    out["survived"] = crashed is None and not fell and peak < limit_n
+    env.close()
+    return out
+
+
+def fuzz(examples: int) -> dict[str, int]:
+    from fuzz_targets import targets
+    from hypothesis import HealthCheck, given, settings
+
+    def count(target: Any) -> int:
+        n = [0]
+
+        @settings(max_examples=examples, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+        @given(target.strategy)
+        def run(x: Any) -> None:
+            target.check(x)
+            n[0] += 1
+
+        run()
+        return n[0]
+
+    return {name: count(target) for name, target in targets().items()}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--fuzz-examples", type=int, default=2000, help="hypothesis examples per decoder")
+    ap.add_argument("--scenarios", default=",".join(s.name for s in SCENARIOS), help="comma-separated subset")
+    ap.add_argument("--seed", type=int, default=1000, help="episode seed (>= 1000: never a demonstration seed)")
+    ap.add_argument("--soak", type=float, default=None, help="not implemented in this version (refused)")
+    args = ap.parse_args()
+    if args.soak is not None:
+        print("bench/faults.py: --soak is not implemented yet (loopback robot + server soak); nothing was run",
+              file=sys.stderr)
+        return 2
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import logging
+
+    import torch
+
+    logging.getLogger("chip_vla.runtime.chunking").setLevel(logging.ERROR)  # one line per held step otherwise
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    chosen = set(args.scenarios.split(","))
+    rows = []
+    for k, sc in enumerate(s for s in SCENARIOS if s.name in chosen):
+        r = run_scenario(sc, args.seed + k)
+        rows.append(r)
+        print(f"{r['scenario']:<22} {r['task']:<14} sim {r['sim_s']:6.1f} s wall {r['wall_s']:6.1f} s  "
+              f"survived {str(r['survived']):<5} fell {str(r['fell']):<5} success {str(r['success']):<5} "
+              f"peak {r['max_contact_force_n']:6.1f} N (limit {r['break_limit_n']:.0f})  errors held "
+              f"{r['runner_errors']:3d}  {r['failure_mode'] or ''} {'; '.join(r['record'])[:110]}", flush=True)
+    counts = {}
+    if args.fuzz_examples > 0:
+        t_f = time.perf_counter()
+        counts = fuzz(args.fuzz_examples)
+        print(f"fuzz: {counts} in {time.perf_counter() - t_f:.0f} s", flush=True)
+    load = os.getloadavg()
+    print(f"load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}; total {time.perf_counter() - t0:.0f} s")
+    faults = [r for r in rows if r["scenario"] != "baseline"]
+    print(json.dumps({
+        "faults_injected": len(faults), "faults_survived": sum(r["survived"] for r in faults),
+        "falls": sum(r["fell"] for r in rows),
+        "max_contact_force_n": max((r["max_contact_force_n"] for r in rows), default=None),
+        "disturbed_success": {r["scenario"]: r["success"] for r in rows if r["scenario"] in (
+            "push_20n_wiping_hand", "torso_shove_40n", "box_1.5x_mass")},
+        "hypothesis_examples_min": min(counts.values()) if counts else 0, "hypothesis_examples": counts,
+        "served_policy": "scripted expert behind the policy server (privileged stand-in for a learned policy)",
+        "load_avg_1m": round(load[0], 2), "wall_s": round(time.perf_counter() - t0, 1),
+        "scenarios": rows}, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    with contextlib.suppress(KeyboardInterrupt):
+        sys.exit(main())
