@@ -195,6 +195,9 @@ def time_controller(g1, seconds: float, impl: str = "compiled") -> dict:
     loop = SimControlLoop(g1, controller_config=ControllerConfig(impl=impl))
     loop.sim.coupling_impl = impl
     loop.reset()
+    for _ in range(20):  # warm-up (first calls load the numba kernels from their disk cache), then start over
+        loop.step(loop.hold_input())
+    loop.reset()
     hold = loop.hold_input()
     ctrl = loop.controller
     step_times: list[float] = []
@@ -225,6 +228,7 @@ def time_controller(g1, seconds: float, impl: str = "compiled") -> dict:
     sim = loop.sim.time - sim0
     st = np.array(step_times[5:]) * 1e3
     return {"controller_step_ms": float(st.mean()), "controller_step_ms_p95": float(np.percentile(st, 95)),
+            "controller_step_ms_median": float(np.median(st)),
             "controller_step_cpu_ms": float(np.mean(step_cpu[5:]) * 1e3), "sim_rtf_cpu": sim / cpu,
             "sim_rtf": sim / wall, "rtf_sim_s": sim, "rtf_wall_s": wall, "control_dt_s": loop.control_dt,
             "physics_dt_s": float(g1.model.opt.timestep), "fell": bool(ex.fallen(loop)),
@@ -239,6 +243,10 @@ def time_step_interleaved(g1, inputs, repeats: int = 3) -> dict:
     ctrls = {impl: ModelBasedController(g1, ControllerConfig(impl=impl)) for impl in ("compiled", "python")}
     wall = {k: [] for k in ctrls}
     cpu = {k: [] for k in ctrls}
+    for c in ctrls.values():  # warm-up: the kernels' first calls
+        c.reset(inputs[0][1])
+        for cmd, pr in inputs[:5]:
+            c.step(cmd, pr)
     for _ in range(repeats):
         for c in ctrls.values():
             c.reset(inputs[0][1])
@@ -483,6 +491,9 @@ def main(argv=None) -> int:
         "walk_distance_m": loco["walk"]["distance_m"], "walk_fell": loco["walk"]["fell"],
         "controller_step_ms": timing["controller_step_ms"], "sim_rtf": timing["sim_rtf"],
         "controller_step_ms_python": timing_py["controller_step_ms"], "sim_rtf_python": timing_py["sim_rtf"],
+        "controller_step_ms_median": timing["controller_step_ms_median"],
+        "controller_step_ms_python_median": timing_py["controller_step_ms_median"],
+        "sim_rtf_python_cpu": timing_py["sim_rtf_cpu"],
         "controller_step_speedup": inter["ms"]["python"] / inter["ms"]["compiled"],
         "controller_step_speedup_cpu": inter["ms_cpu"]["python"] / inter["ms_cpu"]["compiled"],
         "controller_step_ms_interleaved": inter["ms"]["compiled"],
