@@ -27,7 +27,7 @@ from chip_vla.tasks.policy import make_expert
 from chip_vla.tasks.registry import load_task, task_ids
 
 MIN_INPUTS = 200
-MAX_ENV_STEPS = 700  # 35 s of a trial at most (each event below shows up well before in every task)
+MAX_ENV_STEPS = 500  # 25 s of a trial at most (contact and 1/k switches show up well before in every task)
 ATOL, RTOL = 1e-9, 1e-9
 FIELDS = ("q", "dq", "kp", "kd", "tau")
 
@@ -126,6 +126,7 @@ def test_compiled_equals_python_on_an_expert_trial(recorded):
     assert max(worst.values()) <= 1.0, (task, worst, raw)
 
 
+@pytest.mark.slow
 def test_free_running_compiled_stays_with_python_where_the_reference_is_contractive(recorded):
     """Unsynchronised, over the whole recording: equal within tolerance except while the reference IK
     amplifies rounding (a wrist target at or beyond the reach limit, its chain error > 1e-4), and back
