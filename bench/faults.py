@@ -21,7 +21,11 @@ Fuzzing: every decoder of ``tests/fuzz_targets.py`` gets ``--fuzz-examples`` hyp
 
 Prints a table, then one JSON line: ``faults_injected``, ``faults_survived``, ``falls``,
 ``max_contact_force_n``, ``hypothesis_examples_min`` (+ per scenario details).
-``--soak S`` is not implemented here (see the report of issue 17). Usage: ``python bench/faults.py``.
+DDS: ``dds_drop_1pct`` / ``dds_drop_20pct`` drop that share of the LowCmd samples the loopback robot
+receives for 20 s (:mod:`fault_soak`; survived = no watchdog trip, the rollout ran its duration; the
+loopback robot's pelvis is held, so falls are not measured there). ``--soak S``: the same stack for
+S seconds, one JSON line with ``rss_growth_frac``, ``watchdog_trips``, ``missed_cmd_frac``.
+Usage: ``python bench/faults.py [--soak 600]``.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
+sys.path.insert(0, str(REPO / "bench"))
 
 import numpy as np  # noqa: E402
 
@@ -265,14 +270,20 @@ def fuzz(examples: int) -> dict[str, int]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--fuzz-examples", type=int, default=2000, help="hypothesis examples per decoder")
-    ap.add_argument("--scenarios", default=",".join(s.name for s in SCENARIOS), help="comma-separated subset")
+    ap.add_argument("--scenarios", default=",".join([*(s.name for s in SCENARIOS), "dds_drop_1pct", "dds_drop_20pct"]),
+                    help="comma-separated subset")
     ap.add_argument("--seed", type=int, default=1000, help="episode seed (>= 1000: never a demonstration seed)")
-    ap.add_argument("--soak", type=float, default=None, help="not implemented in this version (refused)")
+    ap.add_argument("--soak", type=float, default=None, metavar="S",
+                    help="only the soak: loopback robot + policy server + runner for S seconds")
     args = ap.parse_args()
     if args.soak is not None:
-        print("bench/faults.py: --soak is not implemented yet (loopback robot + server soak); nothing was run",
-              file=sys.stderr)
-        return 2
+        from fault_soak import soak
+
+        r = soak(args.soak)
+        load = os.getloadavg()
+        print(f"soak {args.soak:.0f} s: {r}\nload average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}")
+        print(json.dumps({**r, "load_avg_1m": round(load[0], 2)}))
+        return 0
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import logging
 
@@ -291,6 +302,26 @@ def main() -> int:
               f"survived {str(r['survived']):<5} fell {str(r['fell']):<5} success {str(r['success']):<5} "
               f"peak {r['max_contact_force_n']:6.1f} N (limit {r['break_limit_n']:.0f})  errors held "
               f"{r['runner_errors']:3d}  {r['failure_mode'] or ''} {'; '.join(r['record'])[:110]}", flush=True)
+    for p in (0.01, 0.20):
+        name = f"dds_drop_{int(p * 100)}pct"
+        if name not in chosen:
+            continue
+        from fault_soak import soak
+
+        t_s = time.perf_counter()
+        try:
+            d = soak(20.0, drop=p, warmup_s=5.0)
+            ok = d["ended_by"] == "duration" and d["watchdog_trips"] == 0 and d["cmds_applied"] > 0
+            r = {"scenario": name, "task": "loopback robot", "crashed": None, "fell": False, "success": ok,
+                 "survived": ok, "max_contact_force_n": 0.0, "record": [f"{d['cmds_dropped']} LowCmd dropped, "
+                                                                        f"ended by {d['ended_by']}"], **d}
+        except Exception as e:  # noqa: BLE001 - a crash is a result
+            r = {"scenario": name, "task": "loopback robot", "crashed": f"{type(e).__name__}: {e}", "fell": False,
+                 "success": False, "survived": False, "max_contact_force_n": 0.0, "record": []}
+        rows.append(r)
+        print(f"{name:<22} loopback robot wall {time.perf_counter() - t_s:6.1f} s  survived {r['survived']}  "
+              f"{r.get('record')} missed_cmd_frac {r.get('missed_cmd_frac')} overrun_frac {r.get('overrun_frac')}",
+              flush=True)
     counts = {}
     if args.fuzz_examples > 0:
         t_f = time.perf_counter()
