@@ -74,5 +74,17 @@ def test_distill_runs_resumes_and_exports(tmp_path):
     more = distill(dataclasses.replace(cfg, iterations=4), tmp_path, progress=False)  # resumes
     assert [r["iteration"] for r in more] == [1, 2, 3, 4] and more[-1]["beta"] == 0.0
     ac, conf = policy_from_checkpoint(tmp_path / "ckpt.pt")  # weights_only=True load
-    assert conf["ppo"]["hidden"] == [32]
-    assert export_onnx(ac, tmp_path / "p.onnx").exists()
+    assert conf["ppo"]["hidden"] == [32] and ac.compliance_head is not None  # the bilinear 1/k term
+    import onnxruntime as ort
+
+    from chip_vla.chip.export import DeployPolicy
+
+    obs = torch.randn(5, 957)
+    obs[:, 21:23] = torch.rand(5, 2) * 0.5  # 10 x 1/k
+    sess = ort.InferenceSession(str(export_onnx(ac, tmp_path / "p.onnx")), providers=["CPUExecutionProvider"])
+    with torch.no_grad():
+        want = DeployPolicy(ac)(obs).numpy()
+        no_c = obs.clone()
+        no_c[:, 21:23] = 0.0
+        assert not np.allclose(DeployPolicy(ac)(no_c).numpy(), want)  # 1/k reaches the actions
+    np.testing.assert_allclose(sess.run(None, {"obs": obs.numpy()})[0], want, atol=1e-5)

@@ -22,7 +22,6 @@ import torch
 from torch import nn
 
 from chip_vla.chip.ppo import ActorCritic
-from chip_vla.layout import NUM_JOINTS
 from chip_vla.runtime.control.sonic_layout import ObsLayout, order_maps
 
 
@@ -33,15 +32,14 @@ class DeployPolicy(nn.Module):
         super().__init__()
         self.ac = ac
         _, m2i = order_maps()
-        slots = np.array([p for p in range(NUM_JOINTS) if m2i[p] >= 12])
-        self.register_buffer("slots", torch.as_tensor(slots, dtype=torch.long))
-        self.register_buffer("src", torch.as_tensor(m2i[slots] - 12, dtype=torch.long))
+        # IsaacLab slot p takes upper-body action m2i[p] - 12, or the appended zero (index 17) for a leg
+        gather = np.where(m2i >= 12, m2i - 12, 17)
+        self.register_buffer("gather", torch.as_tensor(gather, dtype=torch.long))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         mean = self.ac.act_mean(obs)  # (B, 17) upper joints, MuJoCo order
-        out = torch.zeros(obs.shape[0], NUM_JOINTS, dtype=mean.dtype)
-        out[:, self.slots] = mean[:, self.src]
-        return out  # (B, 29)
+        ext = torch.cat([mean, torch.zeros_like(mean[:, :1])], 1)  # (B, 18)
+        return ext[:, self.gather]  # (B, 29); a gather keeps the batch dynamic in the ONNX graph
 
 
 def export_onnx(ac: ActorCritic, path: str | Path) -> Path:

@@ -102,8 +102,9 @@ class ActorCritic(nn.Module):
         mean = self.actor(z)
         if self.compliance_head is not None:
             c = x[:, self.comp_pos:self.comp_pos + 2] / (10.0 * 0.05)  # (B, 2) 1/k / 0.05 in [0, 1]
-            h = self.compliance_head(z).view(-1, 2, mean.shape[-1])
-            mean = mean + (c[:, :, None] * h).sum(1)
+            h = self.compliance_head(z)  # (B, 2 x 17): left hand's term, then the right's
+            n = mean.shape[-1]
+            mean = mean + c[:, 0:1] * h[:, :n] + c[:, 1:2] * h[:, n:]
         return mean
 
     def actor_parameters(self) -> list[nn.Parameter]:
