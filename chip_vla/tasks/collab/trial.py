@@ -157,6 +157,7 @@ def run_collab_trial(world: CollabWorld, seed: int, episode_ix: int = 0, video: 
     phase = "settle"
     progress = 0.0
     sum_reward = 0.0
+    assist_s = 0.0  # simulated time the base assist of either robot was engaged [s]
     try:
         for step in range(n):
             t = step * loop.control_dt
@@ -166,6 +167,7 @@ def run_collab_trial(world: CollabWorld, seed: int, episode_ix: int = 0, video: 
                 gp, _, _ = tl.at(t + preview)
                 cmds.append(GlobalCommand(g, np.full(2, comp), np.zeros(2), gp))
             loop.step([lambda c, p, cm=cm: c.step_global(cm, p) for cm in cmds])
+            assist_s += loop.control_dt * float(any(sim.assist_active))
             zc = float(d.xpos[world.obj_body][2])
             rise = zc - z0
             for k in range(4):
@@ -182,14 +184,16 @@ def run_collab_trial(world: CollabWorld, seed: int, episode_ix: int = 0, video: 
                                        > np.deg2rad(60)):
                     fell_t = t
             moved = float(np.linalg.norm(d.xpos[world.obj_body][:2] - xy0))
-            if pushed is None and rise < cfg.lift_success_m and (
+            lifted_ever |= rise >= cfg.lift_success_m
+            # pushed away: displaced / tipped before the lift, or knocked off without ever being lifted (an object
+            # that was lifted and then dropped slipped)
+            if pushed is None and not lifted_ever and (
                     (before_lift and (moved > cfg.pushed_m or _tilt(d.xmat[world.obj_body].reshape(3, 3)) > 0.5))
                     or zc < 0.5 * obj.centre_height):
                 pushed = t
             if phase == "hold":
                 hold_steps += 1
                 hold_ok &= rise >= cfg.lift_success_m
-            lifted_ever |= rise >= cfg.lift_success_m
             progress = max(progress, 0.5 * float(np.clip(rise / cfg.lift_success_m, 0, 1)))
             sum_reward += progress
             if writer is not None and step % 10 == 0:
@@ -236,7 +240,7 @@ def run_collab_trial(world: CollabWorld, seed: int, episode_ix: int = 0, video: 
         max_reward=float(progress), time_s=float(d.time), failure_mode=mode, reason=reason,
         peak_contact_force_n=(float(max(peak[0], peak[2])), float(max(peak[1], peak[3]))),
         mean_contact_force_n=(float(max(mean[0], mean[2])), float(max(mean[1], mean[3]))),
-        base_assist_active_s=0.0,
+        base_assist_active_s=float(assist_s),
         layout={"object": obj.name, "object_xy": list(obj.pos[:2]), "object_yaw": obj.yaw, "mass_kg": obj.mass,
                 "plan": plan.summary(), "start_back_m": cfg.start_back_m, "moved_m": moved_final,
                 "knee_contact_t": knee_t, "lifted_ever": lifted_ever},
