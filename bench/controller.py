@@ -46,8 +46,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 
-HOOKE_C = (0.01, 0.02, 0.05)
-HOOKE_F = (2.0, 5.0, 10.0, 20.0)
 TRACK_C = (0.0, 0.02, 0.05)
 AXIS_NAMES = "xyz"
 TARGETS = {  # figure: (comparison, bound) — issue 2
@@ -65,232 +63,19 @@ TARGETS = {  # figure: (comparison, bound) — issue 2
 }
 
 
-# ----------------------------------------------------------------------------- jobs (worker side)
-_G1 = None
-
-
-def _g1():
-    global _G1
-    if _G1 is None:
-        import chip_vla  # noqa: F401 - MUJOCO_GL before mujoco
-        from chip_vla.runtime.g1 import build_model
-
-        _G1 = build_model()
-    return _G1
-
-
-def hooke_entries(quick: bool) -> list[tuple[float, tuple[float, float, float]]]:
-    """(1/k, world force) entries: the issue's sweep, or a reduced one (max allowed force per 1/k)."""
-    all_dirs = [(ax, sg) for ax in range(3) for sg in (1, -1)]
-    # quick: two directions per 1/k, together all six (+x -y | +z -x | +y -z | -x +z)
-    quick_dirs = {0.0: [(0, 1), (1, -1)], 0.01: [(2, 1), (0, -1)], 0.02: [(1, 1), (2, -1)], 0.05: [(0, -1), (2, 1)]}
-    out = []
-    for c in (0.0, *HOOKE_C):
-        forces = [f for f in HOOKE_F if c * f <= 0.1 + 1e-9]
-        if quick:
-            forces = forces[-1:]  # the largest force allowed for this 1/k
-        for f in forces:
-            for ax, sg in (quick_dirs[c] if quick else all_dirs):
-                F = [0.0, 0.0, 0.0]
-                F[ax] = sg * f
-                out.append((c, tuple(F)))
-    return out
-
-
-def job_hooke(hand: int, entries) -> dict:
-    """The procedure of experiments.hooke_sweep on an explicit entry list (assist 'hold')."""
-    from chip_vla.runtime import experiments as ex
-
-    loop = ex.make_loop(_g1(), "hold")
-    hold = ex.move_to(loop, ex.PUSH_POSE)
-    res = []
-    for c, F in entries:
-        r = ex.push_trial(loop, hold, hand, c, np.array(F, float))
-        ex.run_for(loop, hold, 1.0)  # recover
-        d = ex.to_dict(r)
-        d["force_world"] = list(F)
-        res.append(d)
-    return {"kind": "hooke", "hand": hand, "results": res}
-
-
-def job_both_hands(c_left: float = 0.02, c_right: float = 0.05, f_left=(0.0, 4.0, 0.0),
-                   f_right=(0.0, -2.0, 0.0), settle_s: float = 1.5, push_s: float = 2.5, avg_s: float = 1.0) -> dict:
-    """Both wrists pushed at once with different 1/k (outward along y), assist 'hold'."""
-    from chip_vla.runtime import experiments as ex
-    from chip_vla.runtime.control.types import ControlInput
-
-    loop = ex.make_loop(_g1(), "hold")
-    hold = ex.move_to(loop, ex.PUSH_POSE)
-    comp = np.array([c_left, c_right])
-    cmd = ControlInput(hold.targets, comp, hold.hands, hold.base)
-    n = max(1, int(round(avg_s / loop.control_dt)))
-    x0 = ex.run_for(loop, cmd, settle_s, record=True)[-n:].mean(0)
-    loop.sim.external_force[0] = f_left
-    loop.sim.external_force[1] = f_right
-    x1 = ex.run_for(loop, cmd, push_s, record=True)[-n:].mean(0)
-    loop.sim.external_force[:] = 0
-    R = loop.sim.d.xmat[loop.g1.root_body].reshape(3, 3)
-    out = []
-    for k, (c, f) in enumerate(((c_left, f_left), (c_right, f_right))):
-        fr = R.T @ np.asarray(f, float)
-        disp = x1[1 + k] - x0[1 + k]
-        along = float(disp @ fr / np.linalg.norm(fr))
-        out.append({"hand": ("left", "right")[k], "compliance": c, "force": fr.tolist(), "along": along,
-                    "rel_err": abs(along - c * np.linalg.norm(fr)) / (c * np.linalg.norm(fr)),
-                    "displacement": disp.tolist()})
-    return {"kind": "both", "results": out, "assists": dict(loop.sim.assists)}
-
-
-def job_switch() -> dict:
-    from chip_vla.runtime import experiments as ex
-
-    r = ex.switch_trial(_g1())
-    return {"kind": "switch", "settle_s": r.settle_s, "disp_before": r.disp_before, "tol": r.tol,
-            "assists": {"base_assist": "hold"}}
-
-
-def job_tracking(c: float, seeds, duration_s: float) -> dict:
-    from chip_vla.runtime import experiments as ex
-
-    r = ex.tracking_trial(c, seeds=list(seeds), duration_s=duration_s, g1=_g1())
-    return {"kind": "tracking", **ex.to_dict(r)}
-
-
-def job_stand(duration_s: float) -> dict:
-    from chip_vla.runtime import experiments as ex
-
-    return {"kind": "stand", **ex.to_dict(ex.stand_trial(duration_s, g1=_g1()))}
-
-
-def job_squat() -> dict:
-    from chip_vla.runtime import experiments as ex
-
-    return {"kind": "squat", **ex.to_dict(ex.squat_trial(g1=_g1()))}
-
-
-def job_locomotion(kind: str) -> dict:
-    from chip_vla.runtime import experiments as ex
-
-    return {"kind": "loco", **ex.to_dict(ex.locomotion_trial(kind, "walk", g1=_g1()))}
+import controller_jobs  # noqa: E402
+from controller_jobs import HOOKE_C, _g1, hooke_entries  # noqa: E402
 
 
 def _run(job) -> dict:
     name, args = job
     t = time.perf_counter()
-    out = globals()[name](*args)
+    out = getattr(controller_jobs, name)(*args)
     out["wall_s"] = time.perf_counter() - t
     return out
 
 
-# ----------------------------------------------------------------------------- timing (main process)
-def time_controller(g1, seconds: float, impl: str = "compiled") -> dict:
-    """Standing with smooth random arm motion (assist off): controller.step alone, and sim RTF.
-
-    impl "python": the reference controller and the Python per-substep coupling loop."""
-    from chip_vla.runtime import experiments as ex
-    from chip_vla.runtime.control.controller import ControllerConfig
-    from chip_vla.runtime.control.types import ControlInput, ThreePoint
-    from chip_vla.runtime.sim.loop import SimControlLoop
-
-    loop = SimControlLoop(g1, controller_config=ControllerConfig(impl=impl))
-    loop.sim.coupling_impl = impl
-    loop.reset()
-    for _ in range(20):  # warm-up (first calls load the numba kernels from their disk cache), then start over
-        loop.step(loop.hold_input())
-    loop.reset()
-    hold = loop.hold_input()
-    ctrl = loop.controller
-    step_times: list[float] = []
-    step_cpu: list[float] = []
-    proprios: list = []
-    inner = ctrl.step
-
-    def timed_step(cmd, pr):
-        proprios.append(pr)
-        t, c = time.perf_counter(), time.thread_time()
-        out = inner(cmd, pr)
-        step_times.append(time.perf_counter() - t)
-        step_cpu.append(time.thread_time() - c)
-        return out
-
-    ctrl.step = timed_step  # instance attribute: the loop calls self.controller.step
-    t = np.arange(0, seconds, loop.control_dt)
-    pos, rot = ex.smooth_targets(np.random.default_rng(1), t, ThreePoint(
-        np.vstack([hold.targets.pos[0], ex.PUSH_POSE - np.array([0.05, 0, 0.08])]), hold.targets.rot), 0.08, 0.3)
-    ramp = np.clip(t / 1.0, 0, 1)[:, None, None]
-    pos = (1 - ramp) * hold.targets.pos[None] + ramp * pos
-    cmds = [ControlInput(ThreePoint(pos[i], rot[i]), np.full(2, 0.02), np.zeros(2), hold.base) for i in range(len(t))]
-    sim0 = loop.sim.time
-    w0, c0 = time.perf_counter(), time.thread_time()
-    for c in cmds:
-        loop.step(c)
-    wall, cpu = time.perf_counter() - w0, time.thread_time() - c0
-    sim = loop.sim.time - sim0
-    st = np.array(step_times[5:]) * 1e3
-    return {"controller_step_ms": float(st.mean()), "controller_step_ms_p95": float(np.percentile(st, 95)),
-            "controller_step_ms_median": float(np.median(st)),
-            "controller_step_cpu_ms": float(np.mean(step_cpu[5:]) * 1e3), "sim_rtf_cpu": sim / cpu,
-            "sim_rtf": sim / wall, "rtf_sim_s": sim, "rtf_wall_s": wall, "control_dt_s": loop.control_dt,
-            "physics_dt_s": float(g1.model.opt.timestep), "fell": bool(ex.fallen(loop)),
-            "assists": dict(loop.sim.assists), "inputs": list(zip(cmds, proprios, strict=True))}
-
-
-def time_step_interleaved(g1, inputs, repeats: int = 3) -> dict:
-    """The compiled and the Python controller fed the same recorded (command, proprio) sequence, their
-    calls alternating step by step (so machine load hits both alike): mean wall / CPU ms per step each."""
-    from chip_vla.runtime.control.controller import ControllerConfig, ModelBasedController
-
-    ctrls = {impl: ModelBasedController(g1, ControllerConfig(impl=impl)) for impl in ("compiled", "python")}
-    wall = {k: [] for k in ctrls}
-    cpu = {k: [] for k in ctrls}
-    for c in ctrls.values():  # warm-up: the kernels' first calls
-        c.reset(inputs[0][1])
-        for cmd, pr in inputs[:5]:
-            c.step(cmd, pr)
-    for _ in range(repeats):
-        for c in ctrls.values():
-            c.reset(inputs[0][1])
-        for i, (cmd, pr) in enumerate(inputs):
-            for k, c in ctrls.items():
-                t, tc = time.perf_counter(), time.thread_time()
-                c.step(cmd, pr)
-                if i >= 5:
-                    wall[k].append(time.perf_counter() - t)
-                    cpu[k].append(time.thread_time() - tc)
-    ms = {k: 1e3 * float(np.mean(v)) for k, v in wall.items()}
-    ms_cpu = {k: 1e3 * float(np.mean(v)) for k, v in cpu.items()}
-    med = {k: 1e3 * float(np.median(v)) for k, v in wall.items()}
-    return {"ms": ms, "ms_cpu": ms_cpu, "ms_median": med, "n": len(wall["compiled"])}
-
-
-def task_scene(task: str = "hold_and_wipe", seed: int = 0):
-    """(G1Model, MjData) of a task's seeded scene at its initial state (the robot, props, table)."""
-    from chip_vla.tasks.env import TaskEnv
-    from chip_vla.tasks.registry import load_task
-
-    env = TaskEnv(load_task(task))
-    env.reset(seed)
-    return env.g1, env.sim.d
-
-
-def time_render(g1, n_pairs: int, d=None) -> dict:
-    import mujoco
-
-    from chip_vla.runtime.sim.render import StereoRenderer
-
-    if d is None:
-        d = mujoco.MjData(g1.model)
-        d.qpos[:] = g1.home_qpos
-        mujoco.mj_forward(g1.model, d)
-    with StereoRenderer(g1) as r:
-        for _ in range(3):
-            r.stereo(d)
-        t, c = time.perf_counter(), time.process_time()
-        for _ in range(n_pairs):
-            left, _right = r.stereo(d)
-        dt, cpu = time.perf_counter() - t, time.process_time() - c
-    return {"fps": n_pairs / dt, "fps_cpu": n_pairs / cpu, "size": list(left.shape),
-            "faces": int(g1.model.mesh_facenum.sum())}
+from controller_timing import task_scene, time_controller, time_render, time_step_interleaved  # noqa: E402
 
 
 # ----------------------------------------------------------------------------- report
