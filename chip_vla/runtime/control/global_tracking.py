@@ -13,9 +13,9 @@ Protocol, forwarding local-mode calls unchanged), each control step:
    (root frame) unless the command gives one.
 3. **Walk or reach**: the root pose the targets imply — the head target less the standing head offset,
    heading = the head target's yaw, moved toward any wrist target that is beyond a comfortable reach from
-   its shoulder — taken at the **preview** target (``preview_s`` ahead) gives the planner's base velocity
-   and yaw rate (root frame, proportional with a dead band, so small target motions are reached, not
-   walked); the head height gives the pelvis height command.
+   its shoulder — gives the planner's base velocity and yaw rate (root frame): the change of that pose
+   over the **preview** (``preview_s`` ahead) as feed-forward, plus a proportional correction with a dead
+   band, so small target motions are reached, not walked; the head height gives the pelvis height command.
 
 A NaN/inf in the world targets holds the last valid ones (as the local mode does); per-hand 1/k and hand
 closure pass through to the local controller.
@@ -202,29 +202,40 @@ class GlobalTrackingController:
 
     def base_command(self, cmd: GlobalCommand, p_est: np.ndarray, R_est: np.ndarray,
                      proprio: Proprio) -> BaseCommand:
-        """Planner command from the preview target. The error is taken from the planner's smooth root path
-        (no gait sway: chasing the swaying pelvis would feed the sway back), shifted by the estimate's error."""
+        """Planner command: the velocity the preview implies (feed-forward: the implied root pose ``preview_s``
+        ahead less the current one, over ``preview_s``) plus a proportional correction of the current error.
+        The error is taken from the planner's smooth root path (no gait sway: chasing the swaying pelvis fed the
+        sway back), shifted by the pose estimate's error."""
         c = self.cfg
+        xy_now, yaw_now = self.desired_root(cmd.targets)
         fut = cmd.preview if cmd.preview is not None and cmd.preview.finite() else cmd.targets
-        xy_d, yaw_d = self.desired_root(fut)
+        xy_fut, yaw_fut = self.desired_root(fut)
         path_xy, path_yaw = self.local.path_pose()
         R_true = quat_to_matrix(proprio.base_quat)
         xy_path = path_xy + (p_est[:2] - np.asarray(proprio.base_pos[:2]))
         yaw_path = wrap(path_yaw + wrap(yaw_of(R_est) - yaw_of(R_true)))
-        err_r = yaw_matrix(yaw_path).T @ np.array([*(xy_d - xy_path), 0.0])
-        e_yaw = wrap(yaw_d - yaw_path)
-        dist = float(np.linalg.norm(err_r[:2]))
-        # hysteresis: start walking beyond the dead band, stop inside half of it; never slower than min_speed
-        # (the planner ignores commands below its move threshold, so a slow creep would never arrive)
-        self._walking = dist > (0.5 if self._walking else 1.0) * c.deadband_m
+        Rp = yaw_matrix(yaw_path).T
+        err_r = (Rp @ np.array([*(xy_now - xy_path), 0.0]))[:2]
+        ff_r = (Rp @ np.array([*(xy_fut - xy_now), 0.0]))[:2] / c.preview_s
+        e_yaw = wrap(yaw_now - yaw_path)
+        ff_yaw = wrap(yaw_fut - yaw_now) / c.preview_s
+        dist = float(np.linalg.norm(err_r))
+        # hysteresis: walk while the target moves or the error is beyond the dead band, stop inside half of it;
+        # never slower than min_speed (the planner ignores commands below its move threshold: a creep never arrives)
+        moving = float(np.linalg.norm(ff_r)) > 0.5 * c.min_speed
+        self._walking = moving or dist > (0.5 if self._walking else 1.0) * c.deadband_m
         v = np.zeros(2)
         if self._walking:
-            sp = min(max(c.pos_gain * dist, c.min_speed), c.max_speed)
-            v = err_r[:2] / dist * sp
+            v = ff_r + c.pos_gain * err_r
+            sp = float(np.linalg.norm(v))
+            if sp > 1e-9:
+                v *= min(max(sp, c.min_speed), c.max_speed) / sp
         wz = 0.0
-        self._turning = abs(e_yaw) > (0.5 if self._turning else 1.0) * c.deadband_rad
+        turning = abs(ff_yaw) > 0.5 * c.min_yaw_rate
+        self._turning = turning or abs(e_yaw) > (0.5 if self._turning else 1.0) * c.deadband_rad
         if self._turning:
-            wz = float(np.sign(e_yaw)) * min(max(c.yaw_gain * abs(e_yaw), c.min_yaw_rate), c.max_yaw_rate)
+            w = ff_yaw + c.yaw_gain * e_yaw
+            wz = float(np.sign(w)) * min(max(abs(w), c.min_yaw_rate), c.max_yaw_rate) if abs(w) > 1e-9 else 0.0
         h = float(cmd.targets.head_pos[2]) - c.head_offset[2]  # the planner clamps it to its height range
         return BaseCommand(vx=float(v[0]), vy=float(v[1]), yaw_rate=float(wz), height=h)
 
