@@ -41,9 +41,10 @@ def _die(x: int) -> int:
     return x
 
 
-def _die_once(x: int) -> int:
+def _die_once(x: str) -> str:
+    """Kills its worker the first time it runs for a key ending in 0."""
     marker = Path(os.environ[KILL_ENV]) / f"unit_{x}"
-    if not marker.exists():
+    if x.endswith("0") and not marker.exists():
         marker.write_text(str(os.getpid()))
         os.kill(os.getpid(), signal.SIGKILL)
     return x
@@ -141,9 +142,10 @@ def test_ray_and_local_executor_run_every_task_once(kind, cluster):
 def test_ray_and_local_executor_retry_a_dead_worker_then_mark_it_lost(kind, cluster):
     ex = ExecutorSpec(kind=kind, workers=2, max_retries=1).make()
     try:
-        outs = {o.key: o for o in run_all(ex, _die_once, ((k, f"{kind}{k}") for k in range(2)))}
-        assert all(not o.lost and o.value == f"{kind}{k}" for k, o in outs.items())
-        assert max(o.attempts for o in outs.values()) == 2 and ex.retries >= 2
+        outs = {o.key: o for o in run_all(ex, _die_once, ((k, f"{kind}{k}") for k in range(3)))}
+        assert sorted(outs) == [0, 1, 2] and all(not o.lost and o.value == f"{kind}{k}" for k, o in outs.items())
+        assert outs[0].attempts == 2 and ex.retries >= 1  # local: the other trials in flight are resubmitted too
+        assert kind == "local" or (ex.retries == 1 and outs[1].attempts == outs[2].attempts == 1)
         (lost,) = list(run_all(ex, _die, [(9, 9)]))
     finally:
         ex.close()
@@ -177,7 +179,7 @@ def test_ray_and_local_worker_killed_mid_trial_is_retried(cluster, box, local4, 
     info = run_eval(box, PolicySpec(kind="import", target="test_ray_executor:KillOnceExpert"), trials=2, seed=seed,
                     workers=2, time_limit_s=SHORT_S, plot=False, out_dir=tmp_path,
                     executor=ExecutorSpec(kind=kind, workers=2))
-    assert (cluster / f"trial_{killed}").exists()  # the worker was killed mid-trial
+    assert (cluster / f"trial_{killed}").exists(), [(e.seed, e.failure_mode, e.reason) for e in info.per_episode]
     ref = _comparable(local4)
     assert _comparable(info) == {s: ref[s] for s in (seed, seed + 1)}  # complete, and the same results
     d = json.loads((tmp_path / "eval_info.json").read_text())["execution"]
