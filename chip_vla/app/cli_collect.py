@@ -7,6 +7,10 @@ is tried) unless ``--keep-failures``. Every episode is committed on its own: Ctr
 at most the episodes in progress, and ``--resume`` continues the same dataset (same seeds
 sequence). Library: :class:`chip_vla.tasks.sim_source.TaskEpisodeSource` +
 :func:`chip_vla.data.recorder.record_episodes`.
+
+``--executor ray [--ray-address auto|HOST:PORT]`` runs the episodes on a Ray cluster;
+``--shards`` has each worker write its own shard, merged by LeRobot's aggregation
+(:mod:`chip_vla.data.shards`, docs/scale.md).
 """
 
 from __future__ import annotations

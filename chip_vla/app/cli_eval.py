@@ -7,6 +7,7 @@ checkpoint the action source is the privileged scripted teleoperator of the task
 DIR|FILE.onnx`` runs a fine-tuned chip_vla policy on the head cameras through
 :class:`chip_vla.runtime.rollout.PolicyRunner`; ``--policy-server URL`` takes the chunks from a
 policy server. Use seeds >= 1000 for learned policies (demonstrations are recorded on 0, 1, ...).
+``--executor ray [--ray-address auto|HOST:PORT]`` runs the trials on a Ray cluster (docs/scale.md).
 """
 
 from __future__ import annotations
