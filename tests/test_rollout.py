@@ -109,7 +109,15 @@ def test_onnx_runtime_is_exported_once_and_acts_as_the_torch_checkpoint(pipeline
     first = onnx.stat().st_mtime_ns
     assert cached_onnx(run) == onnx and onnx.stat().st_mtime_ns == first  # reused
     w = ckpt / "model.safetensors"
-    os.utime(w, ns=(first + 10**9, first + 10**9))  # newer weights -> exported again
+    os.utime(w, ns=(first + 10**9, first + 10**9))  # a newer mtime alone (a fresh clone) -> reused
+    cached_onnx(run)
+    assert onnx.stat().st_mtime_ns == first
+    from safetensors.torch import load_file, save_file
+
+    state = load_file(str(w))
+    k = next(k for k, v in state.items() if v.is_floating_point())
+    state[k] = state[k] + 0.01  # other weights (their SHA-256 changes) -> exported again
+    save_file(state, str(w))
     cached_onnx(run)
     assert onnx.stat().st_mtime_ns > first
     # the same observation and noise give the same chunk through both runtimes

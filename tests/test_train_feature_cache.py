@@ -77,3 +77,20 @@ def test_a_killed_build_resumes_to_the_same_bytes(ds, tmp_path: Path) -> None:
     resumed = _build(ds, tmp_path / "b")
     np.testing.assert_array_equal(np.array(resumed.array()), full)
     assert json.loads(meta_path.read_text())["complete"] is True
+
+
+def test_training_view_draws_copies_as_a_function_of_sample_and_epoch(ds, tmp_path: Path) -> None:
+    from chip_vla import constants as C
+    from chip_vla.train.sampler import StreamBatchSampler
+
+    cache = _build(ds, tmp_path, copies=4)
+    view = fcm.FeatureView(ds, cache, augment_copies=True)
+    n = len(view)
+    keys = StreamBatchSampler(n, 8, seed=0, start_step=0, end_step=3 * n // 8, tag_epochs=True).indices(0, 3 * n)
+    assert max(keys) >= 2 * n  # epochs are tagged
+    a = [view[k][C.BATCH_IMAGE_FEATURES] for k in keys[:16]]
+    b = [view[k][C.BATCH_IMAGE_FEATURES] for k in keys[:16]]  # as a resumed run reads them
+    assert all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+    per_epoch = {torch.equal(view[i][C.BATCH_IMAGE_FEATURES], view[i + n][C.BATCH_IMAGE_FEATURES]) for i in range(20)}
+    assert False in per_epoch  # another epoch may read another augmented copy
+    assert "images" not in view[0]  # no image read in the feature view

@@ -245,9 +245,14 @@ class FeatureView(torch.utils.data.Dataset):
             raise AttributeError(name)
         return getattr(self.base, name)
 
-    def __getitem__(self, i: int) -> dict[str, Any]:
+    def __getitem__(self, key: int) -> dict[str, Any]:
+        """``key`` = sample index, or ``index + len * epoch`` from a ``tag_epochs`` sampler: the augmented
+        copy is then a function of (sample, epoch), so a resumed run reads the same copies."""
+        epoch, i = divmod(int(key), len(self.base)) if key >= 0 else (0, int(key))
         item = self.base[i]
-        copy = int(torch.randint(self.cache.copies, (1,))) if self.augment_copies else 0
+        copy = 0
+        if self.augment_copies:
+            copy = int(np.random.default_rng([i, epoch, 0xC0B1]).integers(self.cache.copies))
         item[C.BATCH_IMAGE_FEATURES] = torch.from_numpy(self.cache.get(self.base.row(i), copy))
         return item
 

@@ -5,6 +5,8 @@ The stream of sample indices is the concatenation of epoch permutations
 ``[s * B * P, (s + 1) * B * P)`` (B = per-process batch, P = processes) and process ``r`` takes
 its ``r``-th slice of B. Resuming at step ``s`` therefore needs no saved sampler state beyond
 ``s`` itself, and a killed run sees exactly the batches the uninterrupted run would have seen.
+``tag_epochs=True`` yields ``index + n * epoch`` instead of ``index`` (a dataset that varies a
+sample per epoch, the feature cache's augmented copies, decodes it), still a function of the step.
 """
 
 from __future__ import annotations
@@ -19,12 +21,13 @@ class StreamBatchSampler(Sampler[list[int]]):
     """Yields the index batches of steps ``start_step .. end_step - 1`` for process ``rank``."""
 
     def __init__(self, n: int, batch_size: int, seed: int, start_step: int, end_step: int,
-                 rank: int = 0, world_size: int = 1) -> None:
+                 rank: int = 0, world_size: int = 1, tag_epochs: bool = False) -> None:
         if n <= 0:
             raise ValueError("the training split is empty")
         self.n, self.batch_size, self.seed = n, batch_size, seed
         self.start_step, self.end_step = start_step, end_step
         self.rank, self.world_size = rank, world_size
+        self.tag_epochs = tag_epochs
         self._perm_epoch = -1
         self._perm = torch.empty(0, dtype=torch.long)
 
@@ -44,7 +47,8 @@ class StreamBatchSampler(Sampler[list[int]]):
         while len(out) < count:
             epoch, off = divmod(pos, self.n)
             take = min(count - len(out), self.n - off)
-            out += self._epoch_perm(epoch)[off:off + take].tolist()
+            idx = self._epoch_perm(epoch)[off:off + take]
+            out += (idx + self.n * epoch if self.tag_epochs else idx).tolist()
             pos += take
         return out
 

@@ -219,7 +219,8 @@ def finetune(out: str | Path, data: TrainingData, run_cfg: RunConfig, resume: bo
 
     pin = acc.device.type == "cuda"
     sampler = StreamBatchSampler(len(data.train), tc.batch_size, tc.seed, start, tc.steps,
-                                 rank=acc.process_index, world_size=acc.num_processes)
+                                 rank=acc.process_index, world_size=acc.num_processes,
+                                 tag_epochs=bool(getattr(data.train, "augment_copies", False)))
     train_loader = _loader(data.train, sampler, tc.num_workers, tc.seed, pin)
     val_loader = None
     if data.val is not None:
