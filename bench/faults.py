@@ -15,8 +15,11 @@ policy, so that a disturbed episode can still succeed. Faults (sim time, seconds
   (box_lift with the box's mass range x1.5): disturbances, run until the task ends (success reported;
   at most 45 s of sim time).
 
-A fault is *survived* when the episode did not crash or fall and the peak hand contact force stayed
-below the task's grasp-break limit; the runner's record (errors it held through) is printed.
+A fault is *survived* when the episode did not crash or fall, dropped nothing, and no grasp broke: the
+force through the grasp weld stayed below the task's grasp-break limit as the grasp model defines it
+(``break_force_n`` sustained for ``break_hold_s``; ``max_contact_force_n`` is that weld force's peak).
+The instantaneous hand-contact peak (impacts included) is reported beside it
+(``max_hand_contact_peak_n``). The runner's record (errors it held through) is printed.
 Fuzzing: every decoder of ``tests/fuzz_targets.py`` gets ``--fuzz-examples`` hypothesis examples.
 
 Prints a table, then one JSON line: ``faults_injected``, ``faults_survived``, ``falls``,
@@ -113,21 +116,23 @@ def _death(env: Any, ctx: dict[str, Any]) -> None:
 
 
 def _camera(mode: str) -> Callable[[Any, dict[str, Any]], None]:
+    """The runner's camera (its observation's stereo pair) freezes or drops frames for 3 s."""
     def hook(env: Any, ctx: dict[str, Any]) -> None:
-        if "real_render" not in ctx:
-            ctx["real_render"] = env.render_stereo
-            ctx["last_frame"] = None
+        runner = ctx["runner"]
+        if "real_observation" not in ctx:
+            ctx["real_observation"] = runner.observation
+            ctx["last"] = None
 
-            def render() -> dict[str, np.ndarray]:
+            def observation(obs: Any) -> dict[str, Any]:
                 if _window(env.time_s, 4.0, 7.0):
                     if mode == "drop":
                         raise RuntimeError("camera frame dropped (injected)")
-                    if ctx["last_frame"] is not None:
-                        return ctx["last_frame"]
-                ctx["last_frame"] = ctx["real_render"]()
-                return ctx["last_frame"]
+                    if ctx["last"] is not None:  # frozen: the last frame again, with the current state
+                        return {**ctx["real_observation"](obs), "images": ctx["last"]["images"]}
+                ctx["last"] = ctx["real_observation"](obs)
+                return ctx["last"]
 
-            env.render_stereo = render
+            runner.observation = observation
     return hook
 
 
@@ -136,16 +141,17 @@ def _nan_state(env: Any, ctx: dict[str, Any]) -> None:
 
 
 def _compliance_jump(env: Any, ctx: dict[str, Any]) -> None:
+    """1 s into the wipe, the board-holding (left, stiff) hand's 1/k jumps from 0 to 0.05 for 3 s."""
     runner, t = ctx["runner"], env.time_s
     if "touch_t" not in ctx and float(env.last_contact[1]) > 1.0:
         ctx["touch_t"] = t
-        ctx.setdefault("events", []).append(f"t={t:.2f}s wiping hand in contact: 1/k forced to 0, then 0.05")
+        ctx.setdefault("events", []).append(f"t={t + 1:.2f}s board hand 1/k 0 -> 0.05 for 3 s (mid-wipe)")
     t0 = ctx.get("touch_t")
-    left = float(env.spec.compliance.left)
     if t0 is None:
         return
-    runner.cfg = dataclasses.replace(runner.cfg, compliance_override=(left, 0.0) if t < t0 + 1.0 else
-                                     (left, 0.05) if t < t0 + 4.0 else None)
+    right = float(ctx["served"].expert.comp[1])  # the wiping hand keeps the operator's choice
+    on = t0 + 1.0 <= t < t0 + 4.0
+    runner.cfg = dataclasses.replace(runner.cfg, compliance_override=(0.05, right) if on else None)
 
 
 def _force(body: str, f_world: tuple[float, float, float], start: str | float, dur_s: float) -> Callable:
@@ -234,16 +240,21 @@ def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
         client.close()
         runner.close()
     mode = res.failure_mode if res is not None else None
-    peak = float(np.max(env.contact_peak))
+    peak = float(env.grasp.state.peak_weld_force_n)  # the force the grasp-break limit applies to
+    contact_peak = float(np.max(env.contact_peak))  # instantaneous hand contact (impacts included)
     limit_n = float(task.grasp.break_force_n)
+    breaks = [f"t={e.time:.2f}s {e.hand} grasp of {e.obj} broke at {e.force_n:.0f} N"
+              for e in env.grasp.state.events if e.what == "break"]
     fell = mode == "fell"
     out = {"scenario": sc.name, "task": sc.task, "seed": seed, "sim_s": round(env.time_s, 2),
            "wall_s": round(time.perf_counter() - t_wall, 1), "crashed": crashed, "fell": fell,
            "failure_mode": mode, "success": bool(res.success) if res is not None else False,
-           "max_contact_force_n": round(peak, 2), "break_limit_n": limit_n,
-           "runner_errors": runner.stats["n_errors"], "record": runner.stats["errors"][:3] + ctx.get("events", []),
-           "expert_calls": served.calls}
-    out["survived"] = crashed is None and not fell and peak < limit_n
+           "max_contact_force_n": round(peak, 2), "max_hand_contact_peak_n": round(contact_peak, 2),
+           "break_limit_n": limit_n, "grasp_breaks": breaks,
+           "runner_errors": runner.stats["n_errors"],
+           "record": runner.stats["errors"][:3] + ctx.get("events", []) + breaks, "expert_calls": served.calls}
+    # below the limit as the grasp model defines it (sustained for break_hold_s): no grasp broke
+    out["survived"] = crashed is None and not fell and not breaks and mode not in ("box_dropped", "board_dropped")
     env.close()
     return out
 
@@ -300,7 +311,8 @@ def main() -> int:
         rows.append(r)
         print(f"{r['scenario']:<22} {r['task']:<14} sim {r['sim_s']:6.1f} s wall {r['wall_s']:6.1f} s  "
               f"survived {str(r['survived']):<5} fell {str(r['fell']):<5} success {str(r['success']):<5} "
-              f"peak {r['max_contact_force_n']:6.1f} N (limit {r['break_limit_n']:.0f})  errors held "
+              f"weld {r['max_contact_force_n']:6.1f} N (break {r['break_limit_n']:.0f} sustained) contact peak "
+              f"{r['max_hand_contact_peak_n']:6.1f} N  errors held "
               f"{r['runner_errors']:3d}  {r['failure_mode'] or ''} {'; '.join(r['record'])[:110]}", flush=True)
     for p in (0.01, 0.20):
         name = f"dds_drop_{int(p * 100)}pct"
@@ -334,6 +346,7 @@ def main() -> int:
         "faults_injected": len(faults), "faults_survived": sum(r["survived"] for r in faults),
         "falls": sum(r["fell"] for r in rows),
         "max_contact_force_n": max((r["max_contact_force_n"] for r in rows), default=None),
+        "max_hand_contact_peak_n": max((r.get("max_hand_contact_peak_n", 0.0) for r in rows), default=None),
         "disturbed_success": {r["scenario"]: r["success"] for r in rows if r["scenario"] in (
             "push_20n_wiping_hand", "torso_shove_40n", "box_1.5x_mass")},
         "hypothesis_examples_min": min(counts.values()) if counts else 0, "hypothesis_examples": counts,

@@ -162,3 +162,13 @@ def test_killed_overwrite_leaves_the_previous_output_readable(synthetic_root: Pa
     assert np.isfinite(cols[C.ACTION]).all() and len(r.episodes) == 6
     rep = ingest(synthetic_root, out, overwrite=True)  # the next overwrite cleans the dead sibling up
     assert rep.episodes == 6 and [p.name for p in tmp_path.iterdir() if p.name.startswith(".copy")] == []
+
+
+def test_a_job_that_fails_before_writing_leaves_no_trace(tmp_path: Path) -> None:
+    out = tmp_path / "ev"
+    with pytest.raises(RuntimeError), output_dir(out, kind="eval"):
+        raise RuntimeError("preflight failed")
+    assert not out.exists()
+    with output_dir(out, kind="eval") as d:  # and the next run is not refused
+        (d / "eval_info.json").write_text("{}")
+    assert (out / MARKER).is_file()

@@ -81,8 +81,8 @@ def check_output_free(out: Path, overwrite: bool) -> None:
     out = Path(out)
     if not out.exists() and not out.is_symlink():
         return
-    if out.is_dir() and not out.is_symlink() and not any(out.iterdir()):
-        return
+    if out.is_dir() and not out.is_symlink() and {p.name for p in out.iterdir()} <= {MARKER}:
+        return  # empty, or only the marker of a job that failed before writing anything
     if not out.is_dir() or out.is_symlink():
         raise OutputExistsError(out, "", "exists and is not a folder (nothing was changed)",
                                 "a new path for the output folder")
@@ -197,9 +197,18 @@ def output_dir(out: Path | str, *, overwrite: bool = False, kind: str = "run") -
             yield tmp
         return
     check_output_free(out, overwrite=False)
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     write_marker(out, kind)
-    yield out
+    try:
+        yield out
+    except BaseException:
+        if {p.name for p in out.iterdir()} <= {MARKER}:  # failed before writing anything: leave no trace
+            (out / MARKER).unlink(missing_ok=True)
+            if created:
+                with contextlib.suppress(OSError):
+                    out.rmdir()
+        raise
 
 
 __all__ = ["MARKER", "output_dir", "atomic_output_dir", "check_output_free", "describe_folder", "is_chip_vla_output",
