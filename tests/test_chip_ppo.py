@@ -64,3 +64,16 @@ def test_policy_std_is_bounded():
     assert float(ac.dist(torch.zeros(2, ObsLayout().size)).stddev.detach().max()) == pytest.approx(0.5)
     assert PPOConfig().entropy_coef == 0.0 and PPOConfig().desired_kl == 0.01
     assert PPOConfig().steps_per_env * 64 >= 4096  # >= 4,096 samples per iteration with the default 64 envs
+
+
+def test_baselines_do_not_read_the_compliance_command():
+    """FALCON / no-perturbation actors (trained at 1/k = 0) give the same actions whatever 1/k is commanded;
+    the CHIP actor with the bilinear term does not."""
+    torch.manual_seed(0)
+    obs = torch.randn(4, ObsLayout().size)
+    obs_c = obs.clone()
+    obs_c[:, 21:23] = 0.5  # 10 x 1/k = 0.05 m/N on both hands
+    base = ActorCritic(critic_extra=CRITIC_EXTRA, hidden=(8,), compliance_head=True, reads_compliance=False)
+    torch.testing.assert_close(base.act_mean(obs), base.act_mean(obs_c))
+    chip = ActorCritic(critic_extra=CRITIC_EXTRA, hidden=(8,), compliance_head=True)
+    assert (chip.act_mean(obs) - chip.act_mean(obs_c)).abs().max() > 1e-3

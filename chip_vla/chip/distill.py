@@ -117,13 +117,16 @@ def distill(cfg: DistillConfig, out: str | Path, progress: bool = True) -> list[
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed + 7)
     env = ChipEnv(dataclasses.replace(cfg.env, seed=cfg.seed))
-    ac = ActorCritic(critic_extra=CRITIC_EXTRA, hidden=cfg.hidden, init_std=0.3, compliance_head=cfg.compliance_head)
+    chip = cfg.env.mode == "chip"  # the baselines train at 1/k = 0: no 1/k term, the command masked
+    ac = ActorCritic(critic_extra=CRITIC_EXTRA, hidden=cfg.hidden, init_std=0.3,
+                     compliance_head=cfg.compliance_head and chip, reads_compliance=chip)
     opt = torch.optim.Adam(ac.actor_parameters(), lr=cfg.lr)
     it, env_steps, curve = 0, 0, []
     ck_path = out / "ckpt.pt"
     cfg_dict = dataclasses.asdict(cfg)
     # the keys policy_from_checkpoint reads, so export / PPO treat this like a PPO checkpoint
-    cfg_dict["ppo"] = {"hidden": list(cfg.hidden), "init_std": 0.3, "compliance_head": cfg.compliance_head}
+    cfg_dict["ppo"] = {"hidden": list(cfg.hidden), "init_std": 0.3, "compliance_head": cfg.compliance_head and chip,
+                       "reads_compliance": chip}
     if ck_path.exists():
         ck = torch.load(ck_path, map_location="cpu", weights_only=True)
         ac.load_state_dict(ck["model"])

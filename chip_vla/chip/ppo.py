@@ -73,7 +73,7 @@ class ActorCritic(nn.Module):
 
     def __init__(self, num_actions: int = 17, critic_extra: int = 15, hidden: tuple[int, ...] = (256, 128),
                  init_std: float = 1.0, std_bounds: tuple[float, float] = (1e-3, 10.0),
-                 compliance_head: bool = False) -> None:
+                 compliance_head: bool = False, reads_compliance: bool = True) -> None:
         super().__init__()
         self.register_buffer("idx", torch.as_tensor(actor_indices(), dtype=torch.long))
         n_in = int(self.idx.numel())
@@ -89,6 +89,13 @@ class ActorCritic(nn.Module):
         self.compliance_head = mlp([n_in, *hidden, 2 * num_actions]) if compliance_head else None
         sl = ObsLayout().offsets()["compliance"]
         self.comp_pos = int(np.flatnonzero(actor_indices() == sl.start)[0])  # where 10 (1/k)_left sits in actor_in
+        # reads_compliance False (the FALCON / no-perturbation baselines, trained at 1/k = 0): the commanded 1/k is
+        # masked to 0, so a command at deployment cannot push the inputs outside what training saw
+        mask = torch.ones(n_in)
+        if not reads_compliance:
+            mask[self.comp_pos:self.comp_pos + 2] = 0.0
+        self.register_buffer("input_mask", mask, persistent=False)
+        self.reads_compliance = reads_compliance
 
     def actor_in(self, obs: torch.Tensor) -> torch.Tensor:
         return obs[:, self.idx]  # (B, 533)
@@ -98,6 +105,7 @@ class ActorCritic(nn.Module):
 
     def mean_from_input(self, x: torch.Tensor) -> torch.Tensor:
         """Action mean (B, 17) from the gathered actor input (B, 533)."""
+        x = x * self.input_mask
         z = self.actor_norm(x)
         mean = self.actor(z)
         if self.compliance_head is not None:

@@ -52,8 +52,10 @@ def policy_from_checkpoint(path: str | Path) -> tuple[ActorCritic, dict]:
     ck = torch.load(path, map_location="cpu", weights_only=True)
     config = json.loads(ck["config"]) if isinstance(ck["config"], str) else ck["config"]
     ppo = config["ppo"]
+    # a baseline trained at 1/k = 0 (falcon, noperturb) does not read the command (see ActorCritic)
+    reads = bool(ppo.get("reads_compliance", config.get("env", {}).get("mode", "chip") == "chip"))
     ac = ActorCritic(critic_extra=CRITIC_EXTRA, hidden=tuple(ppo["hidden"]), init_std=ppo["init_std"],
-                     compliance_head=bool(ppo.get("compliance_head", False)))
+                     compliance_head=bool(ppo.get("compliance_head", False)), reads_compliance=reads)
     ac.load_state_dict(ck["model"])
     return ac.eval(), config
 
@@ -93,7 +95,7 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool = True) -> TrainResu
         p = dataclasses.replace(p, hidden=tuple(init_ppo["hidden"]))
         head = bool(init_ppo.get("compliance_head", False))
     ac = ActorCritic(critic_extra=CRITIC_EXTRA, hidden=p.hidden, init_std=p.init_std, std_bounds=p.std_bounds,
-                     compliance_head=head)
+                     compliance_head=head, reads_compliance=cfg.env.mode == "chip")
     opt = torch.optim.Adam(ac.parameters(), lr=p.lr)
     it, env_steps, curve = 0, 0, []
     ck_path = out / "ckpt.pt"
@@ -104,6 +106,7 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool = True) -> TrainResu
         it, env_steps, curve = ck["iteration"], ck["env_steps"], ck["curve"]
     cfg_dict = dataclasses.asdict(dataclasses.replace(cfg, ppo=p))
     cfg_dict["ppo"]["compliance_head"] = head
+    cfg_dict["ppo"]["reads_compliance"] = cfg.env.mode == "chip"
     (out / "config.json").write_text(json.dumps(cfg_dict, indent=1))
 
     def save() -> None:
