@@ -11,7 +11,7 @@ Prints a table, then ends with ONE JSON line (the last line of stdout):
   the first, warm-up call is reported apart as ``policy_warmup_ms``). ``--runtime onnx`` (default, as
   ``chip-vla eval`` on a CPU) runs the cached ONNX export; ``--compare-torch`` adds the same loop with
   the torch checkpoint (``torch_`` prefixed figures).
-* ``eval20_wall_s``: ``run_eval`` of 20 trials with the 120 s limit and ``--workers 2`` (target <= 600),
+* ``eval20_wall_s``: ``run_eval`` of 20 trials with the 120 s limit and ``--workers 2`` (target <= 300, issue 15),
   with the trials' mean simulated time (an untrained policy fails early, which makes it shorter).
 * with ``--full``: ``success_<task>`` of a checkpoint per task (``--full-checkpoints task=DIR,...``).
 
@@ -35,7 +35,7 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
-TARGETS = {"rollout_rtf": (">=", 4.0), "eval20_wall_s": ("<=", 600.0)}
+TARGETS = {"rollout_rtf": (">=", 4.0), "eval20_wall_s": ("<=", 300.0)}  # issue 15
 
 
 def closed_loop(checkpoint: str, task_id: str, seed: int, sim_seconds: float) -> dict:
