@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import shutil
 
@@ -88,7 +89,7 @@ def test_end_to_end_collect_finetune_eval(pipeline, tmp_path, capsys):
         assert 0 < e["time_s"] <= SHORT_S + 1e-6
         assert e["success"] is False or e["failure_mode"] is None
         # queried every 8 policy steps (0.4 s) until the episode ended; nothing rejected
-        n_steps = round(e["time_s"] * 20)
+        n_steps = math.ceil(e["time_s"] * 20 - 1e-6)  # an episode that ends mid-step (fell at 0.82 s) ran that step
         assert e["policy"]["queries"] == -(-n_steps // 8) and e["policy"]["n_errors"] == 0, e["policy"]
         assert e["policy_latency_ms"]["n"] == e["policy"]["queries"]
     assert info["assists"]["base_assist"] == load_task(TASK).base_assist

@@ -238,8 +238,12 @@ def _positive(obj: Any, *names: str) -> None:
 
 # ----------------------------------------------------------------------------- presets
 def cpu_preset() -> tuple[ChipVLAConfig, TrainConfig]:
-    """The defaults: small CNN + 4-layer DiT, width 256 (~1.1 s/step at batch 64 on 2 idle cores)."""
-    return ChipVLAConfig(), TrainConfig()
+    """The CPU default: frozen EfficientNet-Lite0 (9 tokens per camera, cached features) + 4-layer DiT, width 256.
+
+    ``vision_backbone: cnn`` (with ``image_tokens_per_camera: 36``) in a config file gives the
+    from-scratch CNN of the earlier default (3.5x slower per step, bench/train.py).
+    """
+    return ChipVLAConfig(vision_backbone="effnet", image_tokens_per_camera=9), TrainConfig()
 
 
 def gpu_preset() -> tuple[ChipVLAConfig, TrainConfig]:

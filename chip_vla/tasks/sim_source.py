@@ -37,6 +37,8 @@ import numpy as np
 
 from chip_vla.data.source import EpisodeResult, EpisodeSpec, Frame
 
+IMAGE_PATH = "render 128 px -> area resize (runtime/sim/policy_pixels.py)"  # recorded per episode (info)
+
 
 @dataclass(frozen=True)
 class TaskEpisodeSource:
@@ -104,7 +106,7 @@ class TaskEpisodeSource:
             env.close()
         info = {"failure_mode": None if res.success else res.failure_mode, "reason": res.reason,
                 "time_s": round(env.time_s, 3), "seed": seed, "policy": self.policy_kind, "phases": phases,
-                "action_noise": float(self.action_noise),
+                "action_noise": float(self.action_noise), "image_path": IMAGE_PATH,
                 "peak_contact_force_n": [float(v) for v in env.contact_peak],
                 "layout": plain_layout(env.scene.layout_dict())}
         return EpisodeResult(success=bool(res.success), instruction=task.instruction, info=info)
