@@ -86,3 +86,19 @@ def test_onnx_graph_includes_the_encoder_and_matches_torch(tmp_path: Path) -> No
     assert report["max_abs_diff"] <= 1e-4
     o = OnnxPolicy.load(tmp_path / "p.onnx")
     assert "state_history" in [i.name for i in o.session.get_inputs()]
+
+
+def test_release_copy_is_fp16_without_the_encoder_and_loads(tmp_path: Path) -> None:
+    from safetensors.torch import load_file
+
+    from chip_vla.model.checkpoint import load_policy, release_checkpoint, save_pretrained
+
+    p = _policy().eval()
+    save_pretrained(p, tmp_path / "ck")
+    stats = tmp_path / "stats.json"
+    stats.write_text("{}")
+    out = release_checkpoint(tmp_path / "ck", tmp_path / "rel", dataset_stats=stats)
+    state = load_file(str(out / "model.safetensors"))
+    assert {v.dtype for v in state.values() if v.is_floating_point()} == {torch.float16}
+    assert (out / "dataset_stats.json").exists() and (out / "config.json").exists()
+    assert load_policy(out).config == p.config

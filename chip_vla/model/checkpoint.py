@@ -128,6 +128,18 @@ def save_pretrained(policy: Any, directory: str | Path, run_cfg: RunConfig | Non
     return directory
 
 
+def release_checkpoint(src: str | Path, out: str | Path, dataset_stats: str | Path | None = None) -> Path:
+    """A small copy of a checkpoint to commit (``checkpoints/<task>/``): config.json, normalization.json,
+    float16 ``model.safetensors`` without the frozen encoder (it loads from its wheel) and, when given, the
+    dataset's ``chip_vla_stats.json``. ``chip-vla eval --checkpoint out`` takes it as it is."""
+    ckpt = resolve_checkpoint(src)
+    run = load_run_config(ckpt)
+    out = save_pretrained(load_policy(ckpt), out, run, dtype=torch.float16)
+    if dataset_stats is not None:
+        shutil.copyfile(dataset_stats, out / "dataset_stats.json")
+    return out
+
+
 # ----------------------------------------------------------------------------- load
 def resolve_checkpoint(path: str | Path) -> Path:
     """A checkpoint directory from itself or from a run directory (its ``checkpoints/last``)."""
