@@ -147,6 +147,7 @@ def run_collab_trial(world: CollabWorld, seed: int, episode_ix: int = 0, video: 
     fell_t = None
     pushed = None
     hold_ok, hold_steps, lifted_ever = True, 0, False
+    held_s = 0.0  # how long into the hold window the object stayed lifted [s]
     renderer = writer = None
     if video:
         from chip_vla.runtime.sim.render import Mp4Writer
@@ -194,6 +195,7 @@ def run_collab_trial(world: CollabWorld, seed: int, episode_ix: int = 0, video: 
             if phase == "hold":
                 hold_steps += 1
                 hold_ok &= rise >= cfg.lift_success_m
+                held_s += loop.control_dt * float(hold_ok)
             progress = max(progress, 0.5 * float(np.clip(rise / cfg.lift_success_m, 0, 1)))
             sum_reward += progress
             if writer is not None and step % 10 == 0:
@@ -243,7 +245,8 @@ def run_collab_trial(world: CollabWorld, seed: int, episode_ix: int = 0, video: 
         base_assist_active_s=float(assist_s),
         layout={"object": obj.name, "object_xy": list(obj.pos[:2]), "object_yaw": obj.yaw, "mass_kg": obj.mass,
                 "plan": plan.summary(), "start_back_m": cfg.start_back_m, "moved_m": moved_final,
-                "knee_contact_t": knee_t, "lifted_ever": lifted_ever},
+                "knee_contact_t": knee_t, "lifted_ever": lifted_ever,
+                "held_s": held_s},
         wall_s=time.perf_counter() - t_wall, video=video)
     hands = {"peak_n": peak.round(3).tolist(), "mean_n": mean.round(3).tolist(),
              "order": ["r0_left", "r0_right", "r1_left", "r1_right"]}
