@@ -83,9 +83,7 @@ class _ButtonMonitor(KindMonitor):
         self.hand = env.hand_link_bodies[1]
 
     def observe(self, contacts: Contacts) -> dict:
-        on_button = (np.isin(contacts.body1, list(self.hand)) & (contacts.body2 == self.button)) | (
-            np.isin(contacts.body2, list(self.hand)) & (contacts.body1 == self.button))
-        return {"extra": {"button_force_n": float(np.sum(contacts.normal_force_n[on_button]))}}
+        return {"extra": {"button_force_n": contacts.force_between(self.hand, {self.button})}}
 
 
 class ButtonEvaluator(Evaluator):
