@@ -49,7 +49,9 @@ class HoldPolicy:
         return np.repeat(a[None, None].astype(np.float32), self.chunk, axis=1)
 
 
-def soak(duration_s: float, drop: float = 0.0, warmup_s: float = 20.0, seed: int = 1000) -> dict[str, Any]:
+def soak(duration_s: float, drop: float = 0.0, warmup_s: float = 20.0, seed: int = 1000,
+         watchdog_s: float | None = None) -> dict[str, Any]:
+    """watchdog_s: the backend's command/state timeouts [s] (None: RobotConfig's default, 0.1 s)."""
     from chip_vla.runtime.control.controller import ModelBasedController
     from chip_vla.runtime.control.motor_limits import MotorLimits
     from chip_vla.runtime.g1 import build_model
@@ -78,7 +80,11 @@ def soak(duration_s: float, drop: float = 0.0, warmup_s: float = 20.0, seed: int
             return keep
 
         transport.poll_cmd = lossy_poll
-    robot = DDSRobot(RobotConfig(domain_id=DOMAIN), limits=MotorLimits.from_model(g1)).start()
+    from chip_vla.runtime.robot.watchdog import WatchdogConfig
+
+    cfg = RobotConfig(domain_id=DOMAIN) if watchdog_s is None else RobotConfig(
+        domain_id=DOMAIN, watchdog=WatchdogConfig(command_timeout_s=watchdog_s, state_timeout_s=watchdog_s))
+    robot = DDSRobot(cfg, limits=MotorLimits.from_model(g1)).start()
     task = load_task("hold_and_wipe")
     schema = Schema(image_size=32, instructions=(task.instruction,))
     server = PolicyServer(HoldPolicy(), "tcp://127.0.0.1:0", schema=schema, name="hold", poll_ms=10).start()

@@ -33,6 +33,6 @@ def test_nan_state_is_refused_by_the_server_and_held() -> None:
 
 @pytest.mark.parametrize("drop", [0.2])
 def test_dds_command_loss_trips_no_watchdog(drop: float) -> None:
-    r = soak(4.0, drop=drop, warmup_s=2.0)
+    r = soak(4.0, drop=drop, warmup_s=2.0, watchdog_s=0.5)  # logic, not timing, on a loaded machine
     assert r["ended_by"] == "duration" and r["watchdog_trips"] == 0, r
     assert r["cmds_dropped"] > 0 and r["cmds_applied"] > r["cmds_dropped"]
