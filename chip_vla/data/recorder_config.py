@@ -19,7 +19,9 @@ from chip_vla import constants as C
 from chip_vla.data import features as F
 
 MIN_SVTAV1_SIZE = 32  # libsvtav1 kills the process with SIGFPE below this (measured: 16, 24 px crash)
-LOSSLESS_X265 = {"x265-params": "lossless=1:log-level=error"}
+# bframes=0: with B-frames libx265 hands FFmpeg a garbage DTS for 1- and 2-frame streams and the mp4 muxer
+# fails ~20 % of the time ("pts/dts pair unsupported"; measured 7/40 one-frame, 6/30 two-frame; 0/100 with it)
+LOSSLESS_X265 = {"x265-params": "lossless=1:log-level=error:bframes=0"}
 
 
 def check_encodable(height: int, width: int, vcodec: str, pix_fmt: str = "yuv420p") -> None:
