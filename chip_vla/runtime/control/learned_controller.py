@@ -35,6 +35,7 @@ import numpy as np
 
 from chip_vla.layout import COMPLIANCE_MAX, COMPLIANCE_MIN, NUM_JOINTS
 from chip_vla.rotations import matrix_to_quat, quat_to_matrix
+from chip_vla.runtime.control.config import ReachEnvelope
 from chip_vla.runtime.control.sonic_layout import (
     HISTORY,
     ISAACLAB_JOINT_NAMES,
@@ -191,8 +192,6 @@ class LearnedController(_BaseFrameMixin):
     def reach_spheres(self) -> tuple[np.ndarray, float]:
         """(2, 3) root-frame shoulder positions of the default pose and the model-based reach radius [m]
         (the learned policy saturates nothing itself; experts use this to keep targets reachable)."""
-        from chip_vla.runtime.control.config import ReachEnvelope
-
         d = self._default_pose_data()
         Rr, pr = d.xmat[self.g1.root_body].reshape(3, 3), d.xpos[self.g1.root_body]
         centres = np.stack([Rr.T @ (d.xpos[self.g1.body(f"{s}_shoulder_pitch_link")] - pr) for s in ("left", "right")])
