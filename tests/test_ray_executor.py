@@ -214,7 +214,7 @@ def _episodes_by_seed(root: Path) -> dict[int, dict]:
     return out
 
 
-def test_ray_collect_of_3_episodes_equals_the_local_executor(cluster, tmp_path):
+def test_ray_collect_of_3_episodes_equals_the_local_executor_also_in_shards(cluster, tmp_path):
     from chip_vla.app.cli import main
 
     common = ["collect", "--task", "box_lift", "--episodes", "3", "--time-limit", str(SHORT_S), "--keep-failures",
@@ -228,6 +228,14 @@ def test_ray_collect_of_3_episodes_equals_the_local_executor(cluster, tmp_path):
         assert a[s]["info"] == b[s]["info"]
         np.testing.assert_array_equal(a[s]["action"], b[s]["action"])
         np.testing.assert_array_equal(a[s]["state"], b[s]["state"])
+    # --shards: each Ray worker writes its own shard (seed blocks 0.. and 6..), merged by LeRobot's aggregation
+    assert main([*common, "--out", str(tmp_path / "shards"), "--executor", "ray", "--shards"]) == 0
+    c = _episodes_by_seed(tmp_path / "shards")
+    assert sorted(c) == [0, 1, 6] and not (tmp_path / "shards.shards").exists()
+    for s in (0, 1):
+        assert c[s]["info"] == a[s]["info"]
+        np.testing.assert_array_equal(c[s]["action"], a[s]["action"])
+        np.testing.assert_array_equal(c[s]["state"], a[s]["state"])
 
 
 # ----------------------------------------------------------------------------- bad input
