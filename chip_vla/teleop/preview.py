@@ -38,7 +38,7 @@ class EpisodePreview:
 
     def add(self, env: TaskEnv, images: dict[str, np.ndarray], caption: str) -> None:
         """Add the current sim view (every ``every``-th call)."""
-        from chip_vla.runtime.sim.render import resize_nearest, compose_frame
+        from chip_vla.runtime.sim.render import compose_frame, resize_nearest
 
         self._n += 1
         if (self._n - 1) % self.every or env.renderer is None:
