@@ -2,7 +2,8 @@
 
 * ``model`` (default): :class:`~chip_vla.runtime.control.controller.ModelBasedController`, the compliant
   model-based controller (task-space impedance arms, IK waist, planner legs).
-* ``learned``: a learned CHIP controller from an ONNX file (``onnx``), behind the same
+* ``learned``: a learned CHIP controller from an ONNX file (``onnx``) for the waist and arms, with the
+  model-based legs / planner (:class:`~chip_vla.runtime.control.hybrid.HybridController`), behind the same
   :class:`~chip_vla.runtime.control.controller.LocalController` Protocol. The runner, the experts and
   the evaluator see only the Protocol, so either runs every task.
 """
@@ -13,7 +14,7 @@ from dataclasses import dataclass
 
 from chip_vla.runtime.control.config import ControllerConfig
 from chip_vla.runtime.control.controller import LocalController, ModelBasedController
-from chip_vla.runtime.control.learned_controller import load_learned_controller
+from chip_vla.runtime.control.hybrid import make_learned_controller
 from chip_vla.runtime.errors import ChipRuntimeError
 from chip_vla.runtime.g1 import G1Model
 
@@ -47,4 +48,4 @@ def make_controller(choice: ControllerChoice, g1: G1Model, config: ControllerCon
     """The controller ``choice`` names, for the G1 model ``g1`` (``config``: the model-based one's options)."""
     if choice.kind == "model":
         return ModelBasedController(g1, config)
-    return load_learned_controller(choice.onnx, g1=g1)
+    return make_learned_controller(g1, choice.onnx, config)
