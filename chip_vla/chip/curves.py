@@ -16,6 +16,36 @@ import numpy as np
 MODES = ("chip", "falcon", "noperturb")
 
 
+def plot_run_curve(curve: list[dict], path: Path, title: str, panels: list[tuple[str, str, float, str]]) -> None:
+    """One run's curve against env steps, one axis per panel ``(key, ylabel, scale, style)``; style ``"log"``
+    plots on a log axis, ``"probe"`` only the points that have the key (with the Hooke slope 1 marked)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not curve:
+        return
+    fig, ax = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.2))
+    for a, (key, label, scale, style) in zip(np.atleast_1d(ax), panels, strict=True):
+        pts = [r for r in curve if key in r]
+        x = np.array([r["env_steps"] for r in pts]) / 1e6
+        y = [scale * r[key] for r in pts]
+        if style == "log":
+            a.semilogy(x, y)
+        elif style == "probe":
+            a.plot(x, y, "o-")
+            a.axhline(1.0, color="k", lw=0.5)
+        else:
+            a.plot(x, y)
+        a.set_xlabel("env steps [M]")
+        a.set_ylabel(label)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def plot_runs(root: str | Path, out: str | Path, smooth: int = 20) -> Path:
     """Reward and 3-point error against env steps for every ``root/<mode>/curve.json``."""
     import matplotlib

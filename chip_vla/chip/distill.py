@@ -40,6 +40,7 @@ import mujoco
 import numpy as np
 import torch
 
+from chip_vla.chip.curves import plot_run_curve
 from chip_vla.chip.env import CRITIC_EXTRA, MODES, ChipEnv, EnvConfig
 from chip_vla.chip.oracle import OracleConfig, teacher_actions, teacher_actions_ik
 from chip_vla.chip.perturbation import displacement_curriculum
@@ -85,29 +86,9 @@ def probe_slope(ac: ActorCritic) -> dict:
 
 
 def plot_distill_curve(curve: list[dict], path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    if not curve:
-        return
-    x = np.array([c["env_steps"] for c in curve]) / 1e6
-    fig, ax = plt.subplots(1, 3, figsize=(12, 3.2))
-    ax[0].semilogy(x, [c["loss"] for c in curve])
-    ax[0].set_ylabel("action MSE vs teacher")
-    ax[1].plot(x, [100 * c["point_err_m"] for c in curve])
-    ax[1].set_ylabel("3-point error vs reference [cm]")
-    pr = [c for c in curve if "probe_slope" in c]
-    ax[2].plot([c["env_steps"] / 1e6 for c in pr], [c["probe_slope"] for c in pr], "o-")
-    ax[2].axhline(1.0, color="k", lw=0.5)
-    ax[2].set_ylabel("Hooke slope (probe grid)")
-    for a in ax:
-        a.set_xlabel("env steps [M]")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    plot_run_curve(curve, path, title, [("loss", "action MSE vs teacher", 1.0, "log"),
+                                         ("point_err_m", "3-point error vs reference [cm]", 100.0, "line"),
+                                         ("probe_slope", "Hooke slope (probe grid)", 1.0, "probe")])
 
 
 def distill(cfg: DistillConfig, out: str | Path, progress: bool = True) -> list[dict]:

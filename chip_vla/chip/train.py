@@ -17,9 +17,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
 
+from chip_vla.chip.curves import plot_run_curve
 from chip_vla.chip.distill import probe_slope
 from chip_vla.chip.env import CRITIC_EXTRA, MODES, ChipEnv, EnvConfig
 from chip_vla.chip.ppo import ActorCritic, PPOConfig, RolloutBuffer, ppo_update
@@ -61,25 +61,8 @@ def policy_from_checkpoint(path: str | Path) -> tuple[ActorCritic, dict]:
 
 
 def plot_curve(curve: list[dict], path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    if not curve:
-        return
-    x = np.array([c["env_steps"] for c in curve]) / 1e6
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
-    ax[0].plot(x, [c["reward"] for c in curve])
-    ax[0].set_xlabel("env steps [M]")
-    ax[0].set_ylabel("reward per step (x dt)")
-    ax[1].plot(x, [100 * c["point_err_m"] for c in curve])
-    ax[1].set_xlabel("env steps [M]")
-    ax[1].set_ylabel("3-point error vs reference [cm]")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    plot_run_curve(curve, path, title, [("reward", "reward per step (x dt)", 1.0, "line"),
+                                         ("point_err_m", "3-point error vs reference [cm]", 100.0, "line")])
 
 
 def train(cfg: TrainConfig, out: str | Path, progress: bool = True) -> TrainResult:
