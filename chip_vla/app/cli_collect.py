@@ -25,7 +25,7 @@ HELP = "record task demonstrations in sim (scripted teleoperator) into a LeRobot
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--task", required=True, help="task id (a file tasks/<id>.toml)")
+    p.add_argument("--task", required=True, help="task id (a file chip_vla/tasks/specs/<id>.toml)")
     p.add_argument("--episodes", type=int, required=True, help="episodes the dataset should hold at the end")
     p.add_argument("--out", required=True, help="dataset folder (must not exist, unless --resume)")
     p.add_argument("--workers", type=int, default=1, help="sim worker processes (the main process encodes)")

@@ -44,7 +44,7 @@ IMAGE_PATH = "render 128 px -> area resize (runtime/sim/policy_pixels.py)"  # re
 class TaskEpisodeSource:
     """Run ``task_id`` with ``policy`` and yield its frames (see module doc)."""
 
-    task_id: str  # a task id (tasks/<id>.toml)
+    task_id: str  # a task id (chip_vla/tasks/specs/<id>.toml)
     image_size: tuple[int, int] = (128, 128)  # (H, W) of each recorded head-camera image [px]
     policy_kind: str = "expert"  # chip_vla.tasks.policy.PolicySpec.kind
     policy_target: str | None = None  # "module:Factory" for policy_kind "import"

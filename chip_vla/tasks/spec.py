@@ -1,4 +1,4 @@
-"""Task specifications: the schema of ``tasks/<id>.toml`` as frozen dataclasses.
+"""Task specifications: the schema of ``chip_vla/tasks/specs/<id>.toml`` as frozen dataclasses.
 
 A task file has a header (``id``, ``kind``, ``instruction``, ``time_limit_s``, ``base_assist``), the
 operator's default compliance per hand, controller options, the grasp model, and one table each for
