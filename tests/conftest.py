@@ -13,6 +13,17 @@ os.environ["HF_HUB_OFFLINE"] = "1"
 os.environ.setdefault("HF_HOME", str(_REPO / ".hf_home"))
 os.environ.setdefault("CHIP_VLA_CACHE", str(_REPO / ".cache" / "chip_vla_tests"))
 os.environ.setdefault("SVT_LOG", "1")
+# One BLAS/OpenMP thread per process (the house rule), and the same rounding wherever the suite runs: the
+# closed-loop sims (two-robot lift, contact-rich tasks) are chaotic, and a 2-thread OpenBLAS reduction order
+# changes their outcome (measured: collab seed 1007 lifts with 1 thread, is pushed away with 2).
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+try:  # numpy may already be loaded by a plugin: limit the pools it opened at run time too
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+except ImportError:  # pragma: no cover - threadpoolctl ships with scikit-learn/scipy stacks, not required
+    pass
 
 
 # ----------------------------------------------------------------------------- data layer
