@@ -1,11 +1,12 @@
 """Soak of the robot stack for bench/faults.py ``--soak S``: loopback robot + policy server + runner.
 
-One process: the MuJoCo G1 as a robot over DDS (``start_sim_robot``, assist ``hold``), the DDS robot
-backend (500 Hz commands, watchdog), a :class:`~chip_vla.runtime.serving.policy_server.PolicyServer`
+Two processes, as on the real robot: the MuJoCo G1 as a robot over DDS in its own process
+(``start_sim_robot(process=True)``, assist ``hold``; ``robot_process=False`` runs it in a thread of this
+process instead, which shares the interpreter lock with everything below); here, the DDS robot backend (500 Hz commands, watchdog), a :class:`~chip_vla.runtime.serving.policy_server.PolicyServer`
 on tcp loopback serving ``HoldPolicy`` (the measured 3-point poses at its first query, held; a
 stand-in for a learned policy), and the asynchronous :class:`~chip_vla.runtime.rollout.PolicyRunner`
 with a fake camera. ``drop`` drops that fraction of the LowCmd samples the robot receives (DDS
-loss injected on the loopback robot's transport).
+loss injected on the loopback robot's side, ``SimRobotConfig.drop_cmd_frac``).
 
 Figures: ``rss_growth_frac`` (resident memory after the soak vs after a 20 s warm-up),
 ``watchdog_trips`` (the backend fell to damping), ``missed_cmd_frac`` (500 Hz command ticks the
@@ -15,7 +16,6 @@ applied / dropped / rejected command counts.
 
 from __future__ import annotations
 
-import random
 import time
 from typing import Any
 
@@ -50,7 +50,7 @@ class HoldPolicy:
 
 
 def soak(duration_s: float, drop: float = 0.0, warmup_s: float = 20.0, seed: int = 1000,
-         watchdog_s: float | None = None) -> dict[str, Any]:
+         watchdog_s: float | None = None, robot_process: bool = True) -> dict[str, Any]:
     """watchdog_s: the backend's command/state timeouts [s] (None: RobotConfig's default, 0.1 s)."""
     from chip_vla.runtime.control.controller import ModelBasedController
     from chip_vla.runtime.control.motor_limits import MotorLimits
@@ -66,37 +66,31 @@ def soak(duration_s: float, drop: float = 0.0, warmup_s: float = 20.0, seed: int
     from chip_vla.tasks import load_task
 
     g1 = build_model()
-    handle = start_sim_robot(SimRobotConfig(domain_id=DOMAIN, assist="hold"), g1)
-    dropped = [0]
-    if drop > 0:
-        rng = random.Random(seed)
-        transport = handle.robot.transport
-        real_poll = transport.poll_cmd
-
-        def lossy_poll() -> list[bytes]:
-            got = real_poll()
-            keep = [m for m in got if rng.random() >= drop]
-            dropped[0] += len(got) - len(keep)
-            return keep
-
-        transport.poll_cmd = lossy_poll
+    sim_cfg = SimRobotConfig(domain_id=DOMAIN, assist="hold", drop_cmd_frac=drop, drop_seed=seed)
+    handle = start_sim_robot(sim_cfg, process=True) if robot_process else start_sim_robot(sim_cfg, g1)
     from chip_vla.runtime.robot.watchdog import WatchdogConfig
 
     cfg = RobotConfig(domain_id=DOMAIN) if watchdog_s is None else RobotConfig(
         domain_id=DOMAIN, watchdog=WatchdogConfig(command_timeout_s=watchdog_s, state_timeout_s=watchdog_s))
-    robot = DDSRobot(cfg, limits=MotorLimits.from_model(g1)).start()
+    robot = DDSRobot(cfg, limits=MotorLimits.from_model(g1))
     task = load_task("hold_and_wipe")
     schema = Schema(image_size=32, instructions=(task.instruction,))
     server = PolicyServer(HoldPolicy(), "tcp://127.0.0.1:0", schema=schema, name="hold", poll_ms=10).start()
     client = PolicyClient(server.endpoint, timeout_s=1.0, schema=schema)
     runner = PolicyRunner(client, schema, "hold", RunnerConfig(asynchronous=True))
     try:
+        # everything that loads (the compiled controller from numba's cache, imports) before the 500 Hz
+        # command thread starts: a load holds the interpreter lock for ~0.5 s, which the thread would lose
         session = RobotSession(robot, ModelBasedController(g1), FakeFrameSource(32, 32), task)
+        robot.start()
         warm = run_robot_rollout(session, runner, duration_s=warmup_s, seed=seed)
         rss0 = rss_bytes()
-        t0 = time.monotonic()
+        lost0, ticks0, over0 = robot.stats.lost_ticks, robot.stats.ticks, robot.stats.overruns
+        t0, c0 = time.monotonic(), time.process_time()
         res = run_robot_rollout(session, runner, duration_s=duration_s, seed=seed)
-        wall = time.monotonic() - t0
+        wall, cpu = time.monotonic() - t0, time.process_time() - c0
+        lost, ticks, overruns = (robot.stats.lost_ticks - lost0, robot.stats.ticks - ticks0,
+                                 robot.stats.overruns - over0)
         rss1 = rss_bytes()
     finally:
         runner.close()
@@ -105,15 +99,15 @@ def soak(duration_s: float, drop: float = 0.0, warmup_s: float = 20.0, seed: int
         robot.stop()
         sim_stats = handle.stop()
     st = res.robot
-    ticks = int(st.get("ticks", 0))
-    lost = int(robot.stats.lost_ticks)
     modes = [m for m in (st.get("mode_log") or []) if "damping" in str(m)]
     return {"soak_s": duration_s, "soak_wall_s": round(wall, 1), "ended_by": res.ended_by, "warmup_ended_by":
             warm.ended_by, "steps": res.steps, "rss_start_mb": round(rss0 / 2**20, 1),
             "rss_end_mb": round(rss1 / 2**20, 1), "rss_growth_frac": round((rss1 - rss0) / rss0, 4),
             "watchdog_trips": int(res.ended_by == "damping") + len(modes),
             "missed_cmd_frac": round(lost / max(ticks + lost, 1), 5),
-            "overrun_frac": round(int(st.get("overruns", 0)) / max(ticks, 1), 4), "ticks": ticks,
+            "overrun_frac": round(overruns / max(ticks, 1), 4), "ticks": ticks,
             "late_control_steps": res.late_control_steps, "policy_errors": res.policy["n_errors"],
-            "cmd_drop_injected": drop, "cmds_dropped": dropped[0], "cmds_applied": sim_stats.cmds_applied,
+            "robot_process": robot_process, "runner_cpu_frac": round(cpu / max(wall, 1e-9), 3),
+            "sim_robot_cpu_frac": round(sim_stats.cpu_s / max(sim_stats.wall_s, 1e-9), 3), "sim_robot_late_frac": round(sim_stats.late_steps / max(sim_stats.steps, 1), 4),
+            "cmd_drop_injected": drop, "cmds_dropped": sim_stats.cmds_dropped, "cmds_applied": sim_stats.cmds_applied,
             "cmds_rejected": dict(sim_stats.cmds_rejected)}

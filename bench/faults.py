@@ -286,11 +286,14 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1000, help="episode seed (>= 1000: never a demonstration seed)")
     ap.add_argument("--soak", type=float, default=None, metavar="S",
                     help="only the soak: loopback robot + policy server + runner for S seconds")
+    ap.add_argument("--robot-in-thread", action="store_true",
+                    help="soak / DDS drops: run the loopback robot in a thread of the runner's process (default: "
+                         "its own process, as the real robot is another machine)")
     args = ap.parse_args()
     if args.soak is not None:
         from fault_soak import soak
 
-        r = soak(args.soak)
+        r = soak(args.soak, robot_process=not args.robot_in_thread)
         load = os.getloadavg()
         print(f"soak {args.soak:.0f} s: {r}\nload average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}")
         print(json.dumps({**r, "load_avg_1m": round(load[0], 2)}))
@@ -322,7 +325,7 @@ def main() -> int:
 
         t_s = time.perf_counter()
         try:
-            d = soak(20.0, drop=p, warmup_s=5.0)
+            d = soak(20.0, drop=p, warmup_s=5.0, robot_process=not args.robot_in_thread)
             ok = d["ended_by"] == "duration" and d["watchdog_trips"] == 0 and d["cmds_applied"] > 0
             r = {"scenario": name, "task": "loopback robot", "crashed": None, "fell": False, "success": ok,
                  "survived": ok, "max_contact_force_n": 0.0, "record": [f"{d['cmds_dropped']} LowCmd dropped, "

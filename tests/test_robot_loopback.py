@@ -121,3 +121,26 @@ def test_malformed_messages_rejected_over_dds(g1):
     finally:
         robot.stop()
         handle.stop()
+
+
+def test_loopback_robot_in_its_own_process_drops_injected_commands(g1):
+    """process=True: the sim robot runs in a spawned process; drop_cmd_frac drops LowCmd samples there."""
+    domain = _BASE + 1
+    handle = start_sim_robot(SimRobotConfig(domain_id=domain, assist="hold", drop_cmd_frac=0.5, drop_seed=3),
+                             process=True)
+    assert handle.process.is_alive() and handle.process.pid != os.getpid()
+    assert handle.assists["base_assist"] == "hold"
+    robot = DDSRobot(RobotConfig(domain_id=domain), limits=MotorLimits.from_model(g1)).start()
+    try:
+        robot.wait_for_state(20.0)
+        wait_until(lambda: robot.stats.published > 400, 20.0, "400 LowCmd samples published")
+    finally:
+        robot.stop()
+        st = handle.stop()
+    assert not handle.process.is_alive()
+    assert st.steps > 0 and st.cpu_s > 0
+    assert st.cmds_dropped > 0 and st.cmds_received > 0
+    frac = st.cmds_dropped / (st.cmds_dropped + st.cmds_received)
+    assert 0.3 < frac < 0.7, frac  # 50 % drawn per sample
+    with pytest.raises(ValueError, match="drop_cmd_frac"):
+        SimRobotConfig(drop_cmd_frac=1.0)

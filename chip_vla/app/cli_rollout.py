@@ -80,14 +80,17 @@ def run_dds(args: argparse.Namespace) -> int:
     if args.start_sim_robot:
         from chip_vla.runtime.robot.sim_robot import SimRobotConfig, start_sim_robot
 
-        handle = start_sim_robot(SimRobotConfig(domain_id=args.domain, interface=args.interface), g1)
-        print(f"started the loopback robot on DDS domain {args.domain} ({args.interface}); assists "
-              f"{handle.robot.assists}")
+        # its own process, as a real robot: its physics shares no interpreter lock with the command thread
+        handle = start_sim_robot(SimRobotConfig(domain_id=args.domain, interface=args.interface), process=True)
+        print(f"started the loopback robot (pid {handle.process.pid}) on DDS domain {args.domain} "
+              f"({args.interface}); assists {handle.assists}")
     robot = DDSRobot(RobotConfig(domain_id=args.domain, interface=args.interface, dry_run=args.dry_run),
-                     limits=MotorLimits.from_model(g1)).start()
+                     limits=MotorLimits.from_model(g1))
+    # the session loads the compiled controller before the 500 Hz command thread starts (it would stall it)
+    session = RobotSession(robot, ModelBasedController(g1), camera, task)
+    robot.start()
     estop_on_signals(robot)
     try:
-        session = RobotSession(robot, ModelBasedController(g1), camera, task)
         res = run_robot_rollout(session, runner, args.duration, seed=args.seed, progress=not args.no_progress)
     finally:
         runner.close()

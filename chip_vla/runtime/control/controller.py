@@ -107,6 +107,8 @@ class ModelBasedController:
     :mod:`chip_vla.runtime.control.compiled`) or ``"python"`` (the stages below, the reference oracle).
     """
 
+    _warm = False  # the compiled kernels are loaded in this process (warm_up)
+
     def __init__(self, g1: G1Model, config: ControllerConfig | None = None, q_nominal: np.ndarray | None = None):
         self.cfg = config or ControllerConfig()
         self.g1 = g1
@@ -161,6 +163,25 @@ class ModelBasedController:
             self._prev_cmd_wrist[k] = p
         if self._compiled is not None:
             self._compiled.reset()
+
+    def warm_up(self) -> None:
+        """Load the compiled kernels now (numba's disk cache, or a compile on first use), not at the first step.
+
+        Runs one step of a scratch controller at the home pose; this controller's state is not touched.
+        Loading holds the interpreter lock for ~0.5 s: on the robot it must happen before the 500 Hz command
+        thread starts (:class:`~chip_vla.runtime.robot.control_loop.RobotControlLoop` calls it), or that thread
+        skips ~250 ticks. Once per process; a no-op for ``impl = "python"``.
+        """
+        if self._compiled is None or ModelBasedController._warm:
+            return
+        g1 = self.g1
+        q0 = g1.home_qpos
+        pr = Proprio(q=q0[g1.joint_qpos].copy(), dq=np.zeros(29), base_pos=q0[0:3].copy(),
+                     base_quat=q0[3:7].copy(), base_linvel=np.zeros(3), base_angvel=np.zeros(3))
+        scratch = ModelBasedController(g1, self.cfg)
+        scratch.reset(pr)
+        scratch.step(ControlInput(scratch.current_targets(), np.full(2, COMPLIANCE_MIN), np.zeros(2)), pr)
+        ModelBasedController._warm = True
 
     def current_targets(self) -> ThreePoint:
         """The 3-point poses of the reference (root frame): a hold target after reset."""

@@ -20,6 +20,9 @@ class RobotControlLoop:
         self.last_command: MotorCommand | None = None
         self._next_t: float | None = None
         self.late_steps = 0
+        warm_up = getattr(controller, "warm_up", None)  # load compiled code before the command thread needs the GIL
+        if warm_up is not None:
+            warm_up()
 
     def reset(self, timeout_s: float = 5.0) -> Proprio:
         pr = self.robot.wait_for_state(timeout_s)

@@ -16,11 +16,15 @@ holds the pelvis, as unitree_mujoco's sims do) is a named sim shortcut and is re
 wrong CRC.
 
 Library use (what ``chip-vla rollout --robot dds`` would do): ``handle = start_sim_robot(cfg)``
-runs it in a thread; ``handle.stop()``; ``handle.robot.stats``.
+runs it in a thread; ``handle.stop()``; ``handle.robot.stats``. ``start_sim_robot(cfg, process=True)``
+runs it in its own (spawned) process instead, as the real robot is another machine: its 500 Hz physics
+then shares no interpreter lock with the backend, the controller and the runner of the caller (the
+soak of ``bench/faults.py`` measures the difference); ``handle.stop()`` returns the child's stats.
 """
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import threading
 import time
 from dataclasses import dataclass, field
@@ -54,24 +58,30 @@ class SimRobotConfig:
     idle_kd: float = 2.0  # damping applied without a valid, fresh command [N m s/rad]
     mode_machine: int = 5  # the robot type id this "robot" reports (commands must echo it)
     corrupt_state_crc: bool = False  # fault injection: publish states with a wrong CRC
+    drop_cmd_frac: float = 0.0  # fault injection: drop this share of the LowCmd samples received (DDS loss)
+    drop_seed: int = 0  # seed of the drop draws
 
     def __post_init__(self) -> None:
         if self.assist not in ("off", "walk", "hold"):
             raise ValueError(f"SimRobotConfig.assist must be off, walk or hold, got {self.assist!r}")
         if self.state_every < 1 or self.odom_every < 1:
             raise ValueError("SimRobotConfig.state_every / odom_every must be >= 1")
+        if not 0.0 <= self.drop_cmd_frac < 1.0:
+            raise ValueError(f"SimRobotConfig.drop_cmd_frac must be in [0, 1), got {self.drop_cmd_frac}")
 
 
 @dataclass
 class SimRobotStats:
     steps: int = 0
     cmds_received: int = 0
+    cmds_dropped: int = 0  # dropped by the drop_cmd_frac fault injection (not counted as received)
     cmds_applied: int = 0
     cmds_rejected: dict[str, int] = field(default_factory=dict)  # reason (first words) -> count
     last_reject: str | None = None
     states_published: int = 0
     damped_steps: int = 0  # steps run in damping for lack of a fresh valid command
     wall_s: float = 0.0
+    cpu_s: float = 0.0  # CPU time of the process that ran it over the run (a thread: the whole process's) [s]
     late_steps: int = 0  # realtime: steps that started after their deadline
 
     @property
@@ -96,6 +106,7 @@ class SimRobot:
         self._prev_linvel = np.zeros(3)
         self._prev_dq = np.zeros(NUM_JOINTS)
         self._damping = MotorCommand.damping(np.zeros(NUM_JOINTS), self.cfg.idle_kd)
+        self._drop_rng = np.random.default_rng(self.cfg.drop_seed)
         self.sim.set_assist_target(self.sim.d.qpos[0:3].copy(), 0.0, False)
 
     @property
@@ -106,6 +117,9 @@ class SimRobot:
     def _poll_commands(self) -> None:
         now = self.sim.time
         for data in self.transport.poll_cmd():
+            if self.cfg.drop_cmd_frac > 0 and self._drop_rng.random() < self.cfg.drop_cmd_frac:
+                self.stats.cmds_dropped += 1
+                continue
             self.stats.cmds_received += 1
             try:
                 rec = dm.lowcmd_from_wire(data)
@@ -175,7 +189,7 @@ class SimRobot:
 
     # ------------------------------------------------------------------ real-time loop
     def run(self, stop: threading.Event, duration_s: float | None = None) -> SimRobotStats:
-        t0 = time.monotonic()
+        t0, c0 = time.monotonic(), time.process_time()
         next_t = t0
         while not stop.is_set():
             if duration_s is not None and self.stats.steps * self.dt >= duration_s:
@@ -191,6 +205,7 @@ class SimRobot:
                     if delay < -0.05:  # too far behind: stop catching up, run slower than real time
                         next_t = time.monotonic()
         self.stats.wall_s = time.monotonic() - t0
+        self.stats.cpu_s = time.process_time() - c0
         return self.stats
 
 
@@ -230,15 +245,70 @@ class SimRobotHandle:
     thread: threading.Thread
     stop_event: threading.Event
 
+    @property
+    def assists(self) -> dict[str, str | bool]:
+        return self.robot.assists
+
     def stop(self) -> SimRobotStats:
         self.stop_event.set()
         self.thread.join(timeout=5.0)
         return self.robot.stats
 
 
+class SimRobotProcessHandle:
+    """A loopback robot running in its own spawned process (:func:`start_sim_robot` with ``process=True``)."""
+
+    def __init__(self, config: SimRobotConfig, duration_s: float | None, ready_timeout_s: float = 120.0) -> None:
+        ctx = mp.get_context("spawn")
+        self.stop_event = ctx.Event()
+        self._conn, child = ctx.Pipe(duplex=False)
+        self.process = ctx.Process(target=_run_sim_robot_process, args=(config, duration_s, self.stop_event, child),
+                                   name="sim-robot", daemon=True)
+        self.process.start()
+        child.close()
+        if not self._conn.poll(ready_timeout_s):
+            self.process.kill()
+            raise RuntimeError(f"the loopback robot process did not start within {ready_timeout_s:.0f} s")
+        kind, payload = self._conn.recv()
+        if kind != "ready":
+            self.process.join(timeout=5.0)
+            raise RuntimeError(f"the loopback robot process failed to start: {payload}")
+        self.assists: dict[str, str | bool] = payload
+        self._stats: SimRobotStats | None = None
+
+    def stop(self) -> SimRobotStats:
+        if self._stats is None:
+            self.stop_event.set()
+            self._stats = self._conn.recv() if self._conn.poll(10.0) else SimRobotStats()
+            self.process.join(timeout=5.0)
+            if self.process.is_alive():
+                self.process.kill()
+        return self._stats
+
+
+def _run_sim_robot_process(config: SimRobotConfig, duration_s: float | None, stop, conn) -> None:
+    try:
+        from chip_vla.runtime.g1 import build_model
+
+        robot = SimRobot(build_model(), config)
+    except Exception as e:  # reported to the parent, which raises
+        conn.send(("error", f"{type(e).__name__}: {e}"))
+        return
+    conn.send(("ready", dict(robot.assists)))
+    stats = robot.run(stop, duration_s)
+    conn.send(stats)
+
+
 def start_sim_robot(config: SimRobotConfig | None = None, g1: G1Model | None = None,
-                    duration_s: float | None = None) -> SimRobotHandle:
-    """Build (unless given) the G1 model and run the loopback robot in a daemon thread."""
+                    duration_s: float | None = None, process: bool = False) -> SimRobotHandle | SimRobotProcessHandle:
+    """Build (unless given) the G1 model and run the loopback robot in a daemon thread.
+
+    process: run it in its own spawned process instead (builds its own model; ``g1`` must be None).
+    """
+    if process:
+        if g1 is not None:
+            raise ValueError("start_sim_robot(process=True) builds the model in the child process: pass g1=None")
+        return SimRobotProcessHandle(config or SimRobotConfig(), duration_s)
     if g1 is None:
         from chip_vla.runtime.g1 import build_model
 
