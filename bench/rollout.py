@@ -15,7 +15,7 @@ Prints a table, then ends with ONE JSON line (the last line of stdout):
   with the trials' mean simulated time (an untrained policy fails early, which makes it shorter).
 * with ``--full``: ``success_<task>`` of a checkpoint per task (``--full-checkpoints task=DIR,...``).
 
-The policy is ``--checkpoint`` (default ``outputs/demo/run``, written by ``make demo``). The
+The policy is ``--checkpoint`` (default ``checkpoints/hold_and_wipe``, the committed policy of that task). The
 machine's load average is printed with the figures: on 2 shared cores they are noisy.
 
 Usage: ``python bench/rollout.py [--checkpoint DIR] [--task hold_and_wipe] [--sim-seconds 30] [--no-eval20]``.
@@ -105,7 +105,8 @@ def full(spec: str, workers: int, runtime: str) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint", default=str(REPO / "outputs" / "demo" / "run"))
+    ap.add_argument("--checkpoint", default=str(REPO / "checkpoints" / "hold_and_wipe"),
+                    help="run or checkpoint directory (default: the committed checkpoints/hold_and_wipe)")
     ap.add_argument("--task", default="hold_and_wipe")
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--sim-seconds", type=float, default=30.0)
@@ -120,7 +121,7 @@ def main() -> int:
     ap.add_argument("--full-checkpoints", default="", help="task=DIR,task=DIR")
     a = ap.parse_args()
     if not Path(a.checkpoint).exists():
-        print(f"bench/rollout.py: no checkpoint at {a.checkpoint}; run `make demo` first or pass --checkpoint",
+        print(f"bench/rollout.py: no checkpoint at {a.checkpoint}; pass --checkpoint (a run of `chip-vla finetune`, or `make demo`'s outputs/demo/run)",
               file=sys.stderr)
         return 2
     os.environ.setdefault("OMP_NUM_THREADS", "1")
