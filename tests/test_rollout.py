@@ -291,6 +291,11 @@ def test_pipeline_demo_runs_every_stage_and_continues(tmp_path):
     done = run_pipeline(cfg, tmp_path)  # finished: nothing runs again
     assert done["eval"] == json.loads(json.dumps(r["eval"]))
     assert (tmp_path / "eval" / "eval_info.json").stat().st_mtime_ns == stamp
-    more = dataclasses.replace(cfg, eval_trials=2)
+    more = dataclasses.replace(cfg, eval_trials=2, committed_checkpoint=str(tmp_path / "run"))
     again = run_pipeline(more, tmp_path)  # another evaluation skips the finished stages
     assert again["collect"]["skipped"] and again["finetune"]["skipped"] and again["eval"]["n_episodes"] == 2
+    # a trained policy beside it on the same trials (here the same run: the same verdicts)
+    c = again["committed"]
+    assert c["n_episodes"] == 2 and c["failure_modes"] == again["eval"]["failure_modes"]
+    assert "the committed policy" in (tmp_path / "report.md").read_text()
+    assert (tmp_path / "eval_committed" / "eval_info.json").exists()

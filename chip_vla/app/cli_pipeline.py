@@ -2,8 +2,10 @@
 
 ``chip-vla demo`` (what ``make demo`` runs): 12 demonstrations of ``hold_and_wipe``, 400 CPU
 fine-tune steps, 4 autonomous trials with the 2-minute limit, the per-phase compliance metric,
-``outputs/demo/report.md``. About 15–25 minutes on 2 cores; rerunning continues an interrupted
-run. Library: :func:`chip_vla.app.pipeline.run_pipeline`. The compliance demo of the
+``outputs/demo/report.md``. When the repository has a committed policy for the task
+(``checkpoints/<task>``, trained at a larger scale), it is evaluated on the same trials and reported
+beside the fresh one (``--compare``). About 15–25 minutes on 2 cores; rerunning continues an
+interrupted run. Library: :func:`chip_vla.app.pipeline.run_pipeline`. The compliance demo of the
 controller alone is ``chip-vla compliance-demo``.
 """
 
@@ -11,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 HELP = "the whole pipeline on a small default: collect demos, fine-tune, evaluate autonomously, report"
 
@@ -31,6 +34,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--keep-failures", action="store_true", help="train on failed demonstrations too (smoke runs)")
     p.add_argument("--no-video", action="store_true", help="no per-trial mp4")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--compare", default="auto", metavar="CKPT",
+                   help="also evaluate this trained policy on the same trials (auto: the repository's "
+                        "checkpoints/<task> when it exists; none: skip)")
+
+
+def _committed(spec: str, task: str) -> str | None:
+    """--compare: 'none', a path, or 'auto' = checkpoints/<task> of the source tree when it exists."""
+    if spec == "none":
+        return None
+    if spec != "auto":
+        if not Path(spec).exists():
+            raise ValueError(f"--compare {spec}: no such checkpoint or run directory (or pass --compare none)")
+        return spec
+    here = Path(__file__).resolve().parents[2] / "checkpoints" / task
+    return str(here) if (here / "model.safetensors").exists() else None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,12 +58,17 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = PipelineConfig(task=args.task, demos=args.demos, train_steps=args.steps, batch_size=args.batch_size,
                              eval_trials=args.trials, eval_seed=args.eval_seed, workers=args.workers,
-                             time_limit_s=args.time_limit, video=not args.no_video, keep_failures=args.keep_failures, progress=not args.no_progress)
+                             time_limit_s=args.time_limit, video=not args.no_video, keep_failures=args.keep_failures,
+                             progress=not args.no_progress, committed_checkpoint=_committed(args.compare, args.task))
         r = run_pipeline(cfg, args.out)
     except (TaskError, ValueError, PipelineError) as e:
         print(f"chip-vla demo: {e}", file=sys.stderr)
         return 2
     e = r["eval"]
+    c = r.get("committed")
+    if c:
+        print(f"\nthe committed policy {c['checkpoint']}: {c['n_success']}/{c['n_episodes']} on the same trials "
+              f"({c['pc_success']:.0f} %)")
     print(f"\n{r['task']}: {e['n_success']}/{e['n_episodes']} autonomous trials succeeded ({e['pc_success']:.0f} %) "
           f"after {r['collect']['episodes']} demonstrations and {r['finetune']['steps']} fine-tune steps; "
           f"total {r['wall']['total_s'] / 60:.1f} min.")

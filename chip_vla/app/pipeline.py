@@ -11,6 +11,10 @@ complete (an interrupted run continues where it stopped):
    with the 2-minute limit -> ``OUT/eval/eval_info.json`` (+ summary PNG, videos);
 4. the per-phase compliance metric on the held-out demos, and ``OUT/report.md`` with the figures,
    wall time per stage, the assists that were on, and what the scale means.
+
+With ``committed_checkpoint`` (``chip-vla demo`` passes the repository's ``checkpoints/<task>`` when it
+exists), that policy is evaluated on the same trials -> ``OUT/eval_committed/``, and the report puts
+the two side by side: what ten minutes of CPU produce next to what the pipeline produces at scale.
 """
 
 from __future__ import annotations
@@ -50,6 +54,8 @@ class PipelineConfig:
     # and burn 3.5x the CPU (bench/train.py, batch 32, load 7.4-8.6: 3.6 vs 11.6 s/step); 0 = one per core
     torch_threads: int = 1
     eval_runtime: str = "onnx"  # 'onnx' (cached export, ~2x faster chunks on a CPU) or 'torch'
+    # a trained policy (run or checkpoint dir, e.g. checkpoints/<task>) evaluated on the same trials, for comparison
+    committed_checkpoint: str | None = None
     video: bool = True  # one mp4 per evaluation trial
     progress: bool = True
 
@@ -175,26 +181,41 @@ def run_pipeline(cfg: PipelineConfig, out: str | Path) -> dict[str, Any]:
                     seed=cfg.eval_seed, workers=cfg.workers, out_dir=out / "eval", video=cfg.video,
                     progress=cfg.progress, time_limit_s=cfg.time_limit_s, executor=cfg.executor)
     walls["eval_s"] = round(time.perf_counter() - t2, 1)
+    committed = None
+    if cfg.committed_checkpoint is not None:
+        t = time.perf_counter()
+        _log(f"3b evaluate the committed policy {cfg.committed_checkpoint} on the same {cfg.eval_trials} trials")
+        ref = run_eval(task, PolicySpec(kind="checkpoint", checkpoint=str(cfg.committed_checkpoint),
+                                        runtime=cfg.eval_runtime),
+                       trials=cfg.eval_trials, seed=cfg.eval_seed, workers=cfg.workers, out_dir=out / "eval_committed",
+                       video=cfg.video, progress=cfg.progress, time_limit_s=cfg.time_limit_s, executor=cfg.executor)
+        walls["eval_committed_s"] = round(time.perf_counter() - t, 1)
+        committed = {"checkpoint": str(cfg.committed_checkpoint), **_eval_summary(ref)}
     t3 = time.perf_counter()
     _log("4/4 compliance per phase: policy vs demonstrator on the held-out demonstrations")
     comp = compliance_by_phase(load_any_policy(out / "run"), [out / "data"])
     walls["compliance_metric_s"] = round(time.perf_counter() - t3, 1)
     walls["total_s"] = round(time.perf_counter() - t0, 1)
-    a = info.aggregated
-    lat = [e.policy_latency_ms["p50"] for e in info.per_episode if e.policy_latency_ms]
     report = {"task": task.id, "config": dataclasses.asdict(cfg), "collect": col, "finetune": ft,
-              "eval": {"pc_success": a.pc_success, "n_success": a.n_success, "n_episodes": a.n_episodes,
-                       "ci95": a.pc_success_ci95, "failure_modes": a.failure_modes,
-                       "policy_latency_ms_p50": float(sum(lat) / len(lat)) if lat else None},
-              "assists": info.assists, "compliance": comp, "wall": walls}
+              "eval": _eval_summary(info), "assists": info.assists, "compliance": comp, "wall": walls}
+    if committed is not None:
+        report["committed"] = committed
     (out / "report.json").write_text(json.dumps(report, indent=2, default=str))
     (out / "report.md").write_text(format_report(report, format_table(comp)))
     return report
 
 
+def _eval_summary(info) -> dict[str, Any]:
+    a = info.aggregated
+    lat = [e.policy_latency_ms["p50"] for e in info.per_episode if e.policy_latency_ms]
+    return {"pc_success": a.pc_success, "n_success": a.n_success, "n_episodes": a.n_episodes,
+            "ci95": a.pc_success_ci95, "failure_modes": a.failure_modes,
+            "policy_latency_ms_p50": float(sum(lat) / len(lat)) if lat else None}
+
+
 # the fields that make two pipeline runs the same experiment (not: workers, progress, video, runtime)
 _SAME_RUN = ("task", "demos", "demo_seed", "image_size", "train_steps", "batch_size", "model_overrides",
-             "eval_trials", "eval_seed", "time_limit_s", "keep_failures")
+             "eval_trials", "eval_seed", "time_limit_s", "keep_failures", "committed_checkpoint")
 
 
 def _finished_report(cfg: PipelineConfig, out: Path) -> dict[str, Any] | None:
@@ -208,6 +229,15 @@ def _finished_report(cfg: PipelineConfig, out: Path) -> dict[str, Any] | None:
     return r if same and r.get("eval", {}).get("n_episodes") == cfg.eval_trials else None
 
 
+def _committed_line(r: dict[str, Any]) -> str:
+    c = r.get("committed")
+    if not c:
+        return ""
+    lo, hi = c["ci95"]
+    return (f"* the committed policy `{c['checkpoint']}` on the same trials: **{c['n_success']}/{c['n_episodes']} = "
+            f"{c['pc_success']:.0f} %** (Wilson 95 % [{lo:.0f}, {hi:.0f}] %), failures {c['failure_modes']}")
+
+
 def format_report(r: dict[str, Any], comp_table: str) -> str:
     c, e = r["config"], r["eval"]
     lo, hi = e["ci95"]
@@ -219,6 +249,7 @@ def format_report(r: dict[str, Any], comp_table: str) -> str:
         f"* evaluation: **{e['n_success']}/{e['n_episodes']} = {e['pc_success']:.0f} %** success "
         f"(Wilson 95 % [{lo:.0f}, {hi:.0f}] %), seeds from {c['eval_seed']}, failures {e['failure_modes']}",
         f"* policy latency p50 {e['policy_latency_ms_p50']:.1f} ms" if e["policy_latency_ms_p50"] else "",
+        _committed_line(r),
         f"* assists: {r['assists']}",
         f"* wall time: {r['wall']}", "",
         "What this scale means: the paper fine-tuned a 3 B-parameter GR00T N1.5 on 200–400 teleoperated "
