@@ -170,8 +170,9 @@ class CompiledStep:
             cfg = self._imp_cfg = c.cfg
             im = cfg.impedance
             self.imp = np.array([im.k_max, im.k_rot, im.max_force, im.zeta, im.rot_damping, im.eff_mass,
-                                 im.min_joint_damping, im.null_stiffness, float(im.unidirectional)], float)
-            self.axis = np.array(im.axis, float)
+                                 im.min_joint_damping, im.null_stiffness, float(im.unidirectional),
+                                 im.cross_stiffness or im.k_max], float)
+            self.axis = np.array(im.axis, float).ravel()  # (3,) both hands, or (6,) left then right
             self.alpha = np.array(im.damper_alpha, float)
             self.gains = np.array([cfg.waist_kp, cfg.waist_kd, float(cfg.ff_accel), c.state.total_mass], float)
             self.leg_kp, self.leg_kd = np.ascontiguousarray(c._leg_kp, float), np.ascontiguousarray(c._leg_kd, float)

@@ -42,8 +42,10 @@ class ImpedanceConfig:
     min_joint_damping: float = 0.3  # [N m s/rad] null-space (elbow swivel) damping
     null_stiffness: float = 6.0  # null-space posture stiffness [N m/rad]
     unidirectional: bool = False  # compliant only along `axis` (hand frame), stiff across
-    axis: tuple[float, float, float] = (0.0, 0.0, 1.0)  # hand-frame axis of the compliant direction
+    # hand-frame axis of the compliant direction: 3 numbers (both hands) or 6 (left hand's, then right hand's)
+    axis: tuple[float, ...] = (0.0, 0.0, 1.0)
     damper_alpha: tuple[float, float] = (0.0, 0.0)  # target damper alpha per hand (0 = off)
+    cross_stiffness: float = 0.0  # unidirectional: stiffness across the compliant axis [N/m] (0: k_max)
 
 
 @dataclass(frozen=True)

@@ -326,10 +326,11 @@ class ModelBasedController:
             k_c = imp.k_max if c <= 1.0 / imp.k_max else 1.0 / c
             stiff[k] = k_c
             if imp.unidirectional:
-                n = R_w @ np.asarray(imp.axis, float)
+                ax = np.asarray(imp.axis, float)
+                n = R_w @ (ax[3 * k:3 * k + 3] if ax.size == 6 else ax)
                 n /= np.linalg.norm(n)
                 P = np.outer(n, n)
-                K = k_c * P + imp.k_max * (self._eye3 - P)
+                K = k_c * P + (imp.cross_stiffness or imp.k_max) * (self._eye3 - P)
             else:
                 K = k_c * self._eye3
             jp, jr = st.jac_site(sid)

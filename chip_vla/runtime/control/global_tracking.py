@@ -23,8 +23,9 @@ closure pass through to the local controller.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
+import mujoco
 import numpy as np
 
 from chip_vla.rotations import quat_to_matrix, yaw_matrix
@@ -73,6 +74,9 @@ class GlobalTrackingConfig:
     min_yaw_rate: float = 0.1  # turning rate floor [rad/s]
     max_yaw_rate: float = 0.6  # [rad/s]
     noise: PoseNoiseConfig = field(default_factory=PoseNoiseConfig)
+    # compare the targets' root with the planner's path shifted by the root's offset from it at reset (False: the
+    # path itself, which sits 3.9 cm ahead of a standing root: at the 4 cm dead band a standing robot creeps back)
+    path_root_offset: bool = False
 
 
 @dataclass
@@ -97,6 +101,11 @@ class GlobalCommand:
     compliance: np.ndarray  # (2,) 1/k [m/N]
     hands: np.ndarray  # (2,) closure 0..1
     preview: GlobalTargets | None = None  # the target trajectory ``preview_s`` ahead (None: the current one)
+    # (2, 3) world-frame compliant axis per hand (unidirectional compliance only; e.g. the planned contact normals):
+    # re-expressed in the measured hand frame every step, so the hand's orientation error does not turn the stiff
+    # directions into the squeeze. None: the local controller's hand-frame axis.
+    squeeze_axis_w: np.ndarray | None = None
+    walk: bool = True  # False: stand (no base velocity / turning; the arms and waist reach), e.g. while grasping
 
 
 def world_to_root(p_w: np.ndarray, R_w: np.ndarray | None, base_pos: np.ndarray,
@@ -147,6 +156,9 @@ class GlobalTrackingController:
         self.last_estimate: tuple[np.ndarray, np.ndarray] | None = None
         self.warnings: list[str] = []
         self._walking = self._turning = False
+        self._root_offset = np.zeros(2)  # root xy less the planner's path, path frame (set at reset)
+        self._fk: mujoco.MjData | None = None  # kinematics of the hands for world-frame squeeze axes
+        self._base_cfg = getattr(local, "cfg", None)  # the local controller's config before any axis override
 
     # ---------------------------------------------------------------- the Protocol (local mode passes through)
     @property
@@ -164,6 +176,12 @@ class GlobalTrackingController:
         self._last = None
         self._walking = self._turning = False
         self.last_base = BaseCommand(height=float(proprio.base_pos[2]) - 0.02)
+        # the planner's path runs between the feet, the root stands off it (measured: 3.9 cm behind at the
+        # knees_bent keyframe, right at the 4 cm dead band: uncorrected, every standing robot stepped backward
+        # forever); the offset at reset, in the path frame, puts the path where the root is
+        path_xy, path_yaw = self.local.path_pose()
+        off = np.asarray(proprio.base_pos[:2], float) - path_xy
+        self._root_offset = yaw_matrix(path_yaw)[:2, :2].T @ off if self.cfg.path_root_offset else np.zeros(2)
 
     def step(self, cmd: ControlInput, proprio: Proprio) -> MotorCommand:
         return self.local.step(cmd, proprio)
@@ -212,7 +230,7 @@ class GlobalTrackingController:
         xy_fut, yaw_fut = self.desired_root(fut)
         path_xy, path_yaw = self.local.path_pose()
         R_true = quat_to_matrix(proprio.base_quat)
-        xy_path = path_xy + (p_est[:2] - np.asarray(proprio.base_pos[:2]))
+        xy_path = path_xy + yaw_matrix(path_yaw)[:2, :2] @ self._root_offset + (p_est[:2] - np.asarray(proprio.base_pos[:2]))
         yaw_path = wrap(path_yaw + wrap(yaw_of(R_est) - yaw_of(R_true)))
         Rp = yaw_matrix(yaw_path).T
         err_r = (Rp @ np.array([*(xy_now - xy_path), 0.0]))[:2]
@@ -220,6 +238,10 @@ class GlobalTrackingController:
         e_yaw = wrap(yaw_now - yaw_path)
         ff_yaw = wrap(yaw_fut - yaw_now) / c.preview_s
         dist = float(np.linalg.norm(err_r))
+        h = float(cmd.targets.head_pos[2]) - c.head_offset[2]  # the planner clamps it to its height range
+        if not cmd.walk:
+            self._walking = self._turning = False
+            return BaseCommand(height=h)
         # hysteresis: walk while the target moves or the error is beyond the dead band, stop inside half of it;
         # never slower than min_speed (the planner ignores commands below its move threshold: a creep never arrives)
         moving = float(np.linalg.norm(ff_r)) > 0.5 * c.min_speed
@@ -236,8 +258,33 @@ class GlobalTrackingController:
         if self._turning:
             w = ff_yaw + c.yaw_gain * e_yaw
             wz = float(np.sign(w)) * min(max(abs(w), c.min_yaw_rate), c.max_yaw_rate) if abs(w) > 1e-9 else 0.0
-        h = float(cmd.targets.head_pos[2]) - c.head_offset[2]  # the planner clamps it to its height range
         return BaseCommand(vx=float(v[0]), vy=float(v[1]), yaw_rate=float(wz), height=h)
+
+    def hand_frame_axes(self, axis_w: np.ndarray, R_est: np.ndarray, proprio: Proprio) -> np.ndarray:
+        """(2, 3) world axes -> each hand's frame: through the pose estimate (world -> root) and the hands'
+        forward kinematics from the measured joints (root -> hand)."""
+        g1 = self.local.g1
+        if self._fk is None:
+            self._fk = mujoco.MjData(g1.model)
+        d = self._fk
+        d.qpos[0:3] = 0.0
+        d.qpos[3:7] = [1.0, 0.0, 0.0, 0.0]
+        d.qpos[g1.joint_qpos] = proprio.q
+        mujoco.mj_kinematics(g1.model, d)
+        out = np.zeros((2, 3))
+        for k, name in enumerate(("left_wrist", "right_wrist")):
+            R_hand_r = d.site_xmat[g1.site(name)].reshape(3, 3)
+            a_r = R_est.T @ axis_w[k]
+            out[k] = R_hand_r.T @ (a_r / np.linalg.norm(a_r))
+        return out
+
+    def _set_squeeze_axes(self, axis_w: np.ndarray, R_est: np.ndarray, proprio: Proprio) -> None:
+        """The local controller's unidirectional axes for this step (its config replaced; it re-reads it)."""
+        base = self._base_cfg
+        if base is None or not base.impedance.unidirectional:
+            raise CommandError("squeeze_axis_w needs a model-based local controller in unidirectional mode")
+        ax = self.hand_frame_axes(axis_w, R_est, proprio)
+        self.local.cfg = replace(base, impedance=replace(base.impedance, axis=tuple(ax.ravel().tolist())))
 
     def step_global(self, cmd: GlobalCommand, proprio: Proprio) -> MotorCommand:
         """One control step in the global mode."""
@@ -258,5 +305,7 @@ class GlobalTrackingController:
         targets = ThreePoint(pos_r, np.stack([rot_r, wrist_rot[0], wrist_rot[1]]))
         base = self.base_command(cmd, p_est, R_est, proprio)
         self.last_base = base
+        if cmd.squeeze_axis_w is not None:
+            self._set_squeeze_axes(np.asarray(cmd.squeeze_axis_w, float), R_est, proprio)
         return self.local.step(ControlInput(targets, np.asarray(cmd.compliance, float), np.asarray(cmd.hands, float),
                                             base), proprio)

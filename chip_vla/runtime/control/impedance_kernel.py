@@ -37,7 +37,7 @@ def command(m, d, qfrc_bias, site_xpos, site_xmat, xpos, xmat, subtree_com, ik_s
 
     ids: root body, left/right wrist site, left/right foot site, swing foot (-1: none, or not stepping);
     imp: k_max, k_rot, max_force, zeta, rot_damping, eff_mass, min_joint_damping, null_stiffness,
-    unidirectional (0/1); gains: waist_kp, waist_kd, ff_accel (0/1), total_mass.
+    unidirectional (0/1), cross-axis stiffness of the unidirectional mode; gains: waist_kp, waist_kd, ff_accel (0/1), total_mass.
     Outputs q_des, dq_des, kp, kd, tau (29), C, E (2, 7, 7) coupling, stiff (2), saturated (29).
     """
     root = ids[0]
@@ -81,11 +81,12 @@ def command(m, d, qfrc_bias, site_xpos, site_xmat, xpos, xmat, subtree_com, ik_s
         k_c = k_max if c <= 1.0 / k_max else 1.0 / c
         stiff[k] = k_c
         if imp[8] != 0.0:
+            a0 = 3 * k if axis.shape[0] == 6 else 0  # per-hand axes (6,) or one for both hands (3,)
             nn = 0.0
             for i in range(3):
                 s = 0.0
                 for j in range(3):
-                    s += Rc[3 * i + j] * axis[j]
+                    s += Rc[3 * i + j] * axis[a0 + j]
                 tt[i] = s
                 nn += s * s
             nn = math.sqrt(nn)
@@ -94,7 +95,7 @@ def command(m, d, qfrc_bias, site_xpos, site_xmat, xpos, xmat, subtree_com, ik_s
             for i in range(3):
                 for j in range(3):
                     P = tt[i] * tt[j]
-                    K[i, j] = k_c * P + k_max * ((1.0 if i == j else 0.0) - P)
+                    K[i, j] = k_c * P + imp[9] * ((1.0 if i == j else 0.0) - P)
         else:
             for i in range(3):
                 for j in range(3):

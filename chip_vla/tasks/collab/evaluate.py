@@ -25,7 +25,7 @@ FAILURE_MODES = ("knee_collision", "slipped", "pushed_away", "fell", "not_placed
 def friction_budget_row(cfg: CollabConfig) -> dict:
     """The planner's budget for the nominal object pose at the commanded 1/k (raises if ungraspable)."""
     obj = get_object(cfg.object).with_pose((0.0, 0.0), 0.0)
-    plan = plan_grasp(obj, cfg.grasp_config())
+    plan = plan_grasp(obj, cfg.grasp_config(), cfg.geometry)
     return {"object": obj.name, "mass_kg": obj.mass, "compliance": cfg.compliance, **plan.summary()}
 
 
@@ -61,3 +61,56 @@ def run_collab_eval(cfg: CollabConfig, trials: int, seed: int, out: str | Path, 
     path.write_text(json.dumps(d, indent=2, default=_json_default) + "\n", encoding="utf-8")
     plot_summary(info, out / "summary.png")
     return info
+
+
+def config_with(cfg: CollabConfig, settings: list[str]) -> CollabConfig:
+    """``cfg`` with ``KEY=VALUE`` overrides (VALUE as JSON, else a string); ``script.``, ``geometry.``,
+    ``grasp.`` and ``noise.`` keys set the nested configs, e.g. ``geometry.comfort_reach=0.45``."""
+    from dataclasses import replace
+
+    top: dict = {}
+    nested: dict[str, dict] = {}
+    for s in settings:
+        key, sep, raw = s.partition("=")
+        if not sep:
+            raise ValueError(f"--set {s!r}: expected KEY=VALUE")
+        try:
+            val = json.loads(raw)
+        except json.JSONDecodeError:
+            val = raw
+        head, dot, tail = key.partition(".")
+        if dot:
+            nested.setdefault(head, {})[tail] = val
+        else:
+            top[key] = val
+    for head, kw in nested.items():
+        top[head] = replace(getattr(cfg, head), **kw)
+    return replace(cfg, **top)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m chip_vla.tasks.collab.evaluate`` = ``chip-vla collab`` (robots at their stances) with any
+    :class:`CollabConfig` field set by ``--set KEY=VALUE`` (the settings of docs/collab.md's measured rows)."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m chip_vla.tasks.collab.evaluate")
+    p.add_argument("--object", default="box35")
+    p.add_argument("--compliance", type=float, default=0.04)
+    p.add_argument("--trials", type=int, default=10)
+    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--out", required=True)
+    p.add_argument("--video", action="store_true")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    a = p.parse_args(argv)
+    cfg = config_with(CollabConfig(object=a.object, compliance=a.compliance, start_back_m=0.0), a.set)
+    info = run_collab_eval(cfg, a.trials, a.seed, a.out, video=a.video)
+    ag = info.aggregated
+    lifted = sum(bool(e.layout.get("lifted_ever")) for e in info.per_episode)
+    lo, hi = ag.pc_success_ci95
+    print(f"{a.object} at 1/k {a.compliance:g} {a.set}: success {ag.n_success}/{ag.n_episodes} (Wilson 95 % "
+          f"[{lo:.0f}, {hi:.0f}] %), lifted {lifted}, failures {ag.failure_modes}; {a.out}/eval_info.json")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -27,7 +27,7 @@ from chip_vla.runtime.g1 import G1Model, G1ModelConfig, build_model
 from chip_vla.runtime.sim.multi import MultiControlLoop, MultiG1Sim, RobotPlacement, build_multi_spec
 from chip_vla.runtime.sim.physics import BaseAssistConfig
 from chip_vla.tasks.collab.objects import OBJECT_BODY, PEDESTAL_BODY, CollabObject, CollabScene, get_object
-from chip_vla.tasks.collab.planner import GraspConfig, GraspPlan, plan_grasp
+from chip_vla.tasks.collab.planner import GraspConfig, GraspPlan, RobotGeometry, plan_grasp
 from chip_vla.tasks.collab.script import ScriptConfig, Timeline, robot_timeline
 from chip_vla.tasks.results import EpisodeResult
 
@@ -49,10 +49,20 @@ class CollabConfig:
     pose_jitter_m: float = 0.03  # seeded object position variation, uniform +- [m]
     yaw_jitter_rad: float = 0.10  # seeded object yaw variation, uniform +- [rad]
     unidirectional: bool = True  # compliant along the palm normal only (the paper's real robot)
+    # "world": the compliant axis of each hand is its planned contact normal in the world frame (re-expressed in the
+    # measured hand frame every step); "hand": hand x (PUSH_AXIS), so a hand's orientation error tilts it
+    squeeze_axis: str = "hand"
+    comfort_reach: float = 0.46  # GlobalTrackingConfig.comfort_reach: wrists beyond it pull the robot (walk) [m]
+    walk_deadband_m: float = 0.04  # GlobalTrackingConfig.deadband_m: root errors below it are not walked [m]
+    path_root_offset: bool = False  # GlobalTrackingConfig.path_root_offset (the 3.9 cm root-vs-path offset fix)
+    cross_stiffness: float = 0.0  # ImpedanceConfig.cross_stiffness: across the squeeze axis [N/m] (0: k_max)
+    hand_max_force: float = 40.0  # the wrist spring's force bound (ImpedanceConfig.max_force) [N]
+    hand_k_rot: float = 25.0  # wrist rotational stiffness (ImpedanceConfig.k_rot) [N m/rad]
     base_assist: str = "walk"  # the sim's base assist (BaseAssistConfig.mode): walking needs it (docs/tasks.md), reported
     noise: PoseNoiseConfig = field(default_factory=PoseNoiseConfig)
     script: ScriptConfig = field(default_factory=ScriptConfig)
     grasp: GraspConfig = field(default_factory=GraspConfig)
+    geometry: RobotGeometry = field(default_factory=RobotGeometry)  # the planner's robot model (stance, reach)
     lift_success_m: float = 0.10
     pushed_m: float = 0.08
     moved_min_m: float = 0.5
@@ -85,7 +95,7 @@ class CollabWorld:
     def __init__(self, cfg: CollabConfig, g1: G1Model | None = None):
         self.cfg = cfg
         obj = get_object(cfg.object).with_pose((0.0, 0.0), 0.0)
-        plan = plan_grasp(obj, cfg.grasp_config())
+        plan = plan_grasp(obj, cfg.grasp_config(), cfg.geometry)
         self.scene = CollabScene(obj, transport_m=cfg.script.transport_m)
         self.model = build_multi_spec(placements(plan, cfg.start_back_m), G1ModelConfig(), self.scene).compile()
         self.g1 = g1 or build_model()
@@ -101,12 +111,15 @@ def _tilt(R: np.ndarray) -> float:
 
 
 def run_collab_trial(world: CollabWorld, seed: int, episode_ix: int = 0, video: str | None = None,
-                     time_limit_s: float | None = None) -> tuple[EpisodeResult, dict]:
-    """One seeded trial; returns the episode result and the per-hand contact forces (4 hands)."""
+                     time_limit_s: float | None = None, trace: list | None = None) -> tuple[EpisodeResult, dict]:
+    """One seeded trial; returns the episode result and the per-hand contact forces (4 hands).
+
+    ``trace``: a list that receives one dict per control step (time, phase, object pose, per-hand contact force,
+    measured and commanded wrist positions, world frame) for diagnosis."""
     t_wall = time.perf_counter()
     cfg, m = world.cfg, world.model
     obj = seeded_object(cfg, seed)
-    plan = plan_grasp(obj, cfg.grasp_config())  # UngraspableError before any simulation
+    plan = plan_grasp(obj, cfg.grasp_config(), cfg.geometry)  # UngraspableError before any simulation
     for b in world.ped_bodies:  # move the pedestal(s) with the object
         m.body_pos[b] = world.ped_pos0[b] + np.array([obj.pos[0], obj.pos[1], 0.0])
     pls = placements(plan, cfg.start_back_m)
@@ -115,9 +128,12 @@ def run_collab_trial(world: CollabWorld, seed: int, episode_ix: int = 0, video: 
     q[world.obj_qpos:world.obj_qpos + 3] = obj.pos
     q[world.obj_qpos + 3:world.obj_qpos + 7] = [np.cos(obj.yaw / 2), 0.0, 0.0, np.sin(obj.yaw / 2)]
     sim.home_qpos = q
-    imp = ImpedanceConfig(unidirectional=cfg.unidirectional, axis=tuple(PUSH_AXIS))
+    imp = ImpedanceConfig(unidirectional=cfg.unidirectional, axis=tuple(PUSH_AXIS), max_force=cfg.hand_max_force,
+                          k_rot=cfg.hand_k_rot, cross_stiffness=cfg.cross_stiffness)
     ccfg = ControllerConfig(impedance=imp)
-    gcfgs = [GlobalTrackingConfig(noise=PoseNoiseConfig(**{**cfg.noise.describe(), "seed": seed * 2 + i}))
+    gcfgs = [GlobalTrackingConfig(noise=PoseNoiseConfig(**{**cfg.noise.describe(), "seed": seed * 2 + i}),
+                                  comfort_reach=cfg.comfort_reach, deadband_m=cfg.walk_deadband_m,
+                                  path_root_offset=cfg.path_root_offset)
              for i in range(2)]
     ctrls = [GlobalTrackingController(ModelBasedController(world.g1, ccfg), gcfgs[i]) for i in range(2)]
     loop = MultiControlLoop(sim, ctrls, world.g1)
@@ -130,6 +146,8 @@ def run_collab_trial(world: CollabWorld, seed: int, episode_ix: int = 0, video: 
         timelines.append(robot_timeline(start, (pr.base_pos.copy(), pls[i].yaw), plan.robots[i], cfg.compliance,
                                         cfg.script, PALM_AXIS, place_drop_m=cfg.dest_gap_m))
     end = max(t.end for t in timelines)
+    squeeze_axes = [r.normals.copy() if cfg.unidirectional and cfg.squeeze_axis == "world" else None
+                    for r in plan.robots]
     limit = end + 1.0 if time_limit_s is None else time_limit_s
     d = sim.d
     hand_bodies = [{s.wrist_bodies[0]} for s in sim.slots] + [{s.wrist_bodies[1]} for s in sim.slots]
@@ -166,13 +184,15 @@ def run_collab_trial(world: CollabWorld, seed: int, episode_ix: int = 0, video: 
             for tl in timelines:
                 g, phase, comp = tl.at(t)
                 gp, _, _ = tl.at(t + preview)
-                cmds.append(GlobalCommand(g, np.full(2, comp), np.zeros(2), gp))
+                cmds.append(GlobalCommand(g, np.full(2, comp), np.zeros(2), gp, squeeze_axes[len(cmds)]))
             loop.step([lambda c, p, cm=cm: c.step_global(cm, p) for cm in cmds])
             assist_s += loop.control_dt * float(any(sim.assist_active))
             zc = float(d.xpos[world.obj_body][2])
             rise = zc - z0
+            fk = np.zeros(4)
             for k in range(4):
                 f = sim.contact_force(hand_bodies[k], obj_set)
+                fk[k] = f
                 peak[k] = max(peak[k], f)
                 if f > 0.1:
                     fsum[k] += f
@@ -198,6 +218,35 @@ def run_collab_trial(world: CollabWorld, seed: int, episode_ix: int = 0, video: 
                 held_s += loop.control_dt * float(hold_ok)
             progress = max(progress, 0.5 * float(np.clip(rise / cfg.lift_success_m, 0, 1)))
             sum_reward += progress
+            if trace is not None:
+                f6 = np.zeros(6)
+                touching = {}
+                for kc in range(d.ncon):
+                    con = d.contact[kc]
+                    b1, b2 = m.geom_bodyid[con.geom1], m.geom_bodyid[con.geom2]
+                    if world.obj_body in (b1, b2):
+                        other = m.body(b2 if b1 == world.obj_body else b1).name
+                        mujoco.mj_contactForce(m, d, kc, f6)
+                        touching[other] = touching.get(other, 0.0) + abs(f6[0])
+                trace.append({"touching": touching, "t": t, "phase": phase, "obj_pos": d.xpos[world.obj_body].copy(),
+                              "obj_R": d.xmat[world.obj_body].reshape(3, 3).copy(), "force": fk,
+                              "wrist_w": np.concatenate([sim.three_point_w(i)[0][1:3] for i in range(2)]),
+                              "wrist_R": np.concatenate([sim.three_point_w(i)[1][1:3] for i in range(2)]),
+                              "wrist_cmd": np.concatenate([c.targets.wrist_pos for c in cmds]),
+                              "pelvis": np.stack([d.xpos[s.root_body].copy() for s in sim.slots]),
+                              "pelvis_R": np.stack([d.xmat[s.root_body].reshape(3, 3).copy() for s in sim.slots]),
+                              "stepping": [bool(c.diag.planner.stepping) for c in ctrls], "assist": list(sim.assist_active),
+                              "base_cmd": [(c.last_base.vx, c.last_base.vy, c.last_base.yaw_rate, c.last_base.height)
+                                           for c in ctrls],
+                              "q": np.stack([sim.proprio(i).q for i in range(2)]),
+                              "q_ref": np.stack([c.local.diag.q_ref.copy() for c in ctrls]),
+                              "saturated": np.stack([c.local.diag.saturated.copy() for c in ctrls]),
+                              "tgt_r": np.concatenate([c.local.diag.wrist_target_r for c in ctrls]),
+                              "ikref_r": np.stack([c.local.ik.pose_r(c.local.ik.site[n])[0] for c in ctrls
+                                                   for n in ("left_wrist", "right_wrist")]),
+                              "meas_r": np.concatenate([(sim.three_point_w(i)[0][1:3] - d.xpos[s.root_body])
+                                                        @ d.xmat[s.root_body].reshape(3, 3)
+                                                        for i, s in enumerate(sim.slots)])})
             if writer is not None and step % 10 == 0:
                 renderer.update_scene(d, camera="scene")
                 writer.write(renderer.render())
