@@ -163,12 +163,15 @@ class MultiG1Sim:
     """Physics of several G1s in one scene; each robot's motor command drives its own 29 actuators."""
 
     def __init__(self, model: mujoco.MjModel, placements: Sequence[RobotPlacement], keyframe: str = "knees_bent",
-                 assist: BaseAssistConfig | None = None):
+                 assist: BaseAssistConfig | None = None, assist_release_ramp_s: float = 0.0):
         self.m = model
         self.d = mujoco.MjData(model)
         self.placements = tuple(placements)
         self.slots = [_slot(model, robot_prefix(i)) for i in range(len(placements))]
         self.assist_cfg = assist or BaseAssistConfig()
+        # mode 'walk': > 0 lets the band go gradually over this long after its release time (its solref time
+        # constant grows geometrically to 25x, i.e. the stiffness falls 625x, then it is off); 0: off at once
+        self.release_ramp_s = float(assist_release_ramp_s)
         self.assist_active = [False] * len(self.slots)
         self._last_motion_t = [-1e9] * len(self.slots)
         self._coupling: list[list] = [[] for _ in self.slots]
@@ -236,6 +239,11 @@ class MultiG1Sim:
         if active:
             self._last_motion_t[i] = float(d.time)
         on = mode == "hold" or (mode == "walk" and float(d.time) - self._last_motion_t[i] <= self.assist_cfg.release_after_s)
+        if mode == "walk" and self.release_ramp_s > 0:
+            since = float(d.time) - self._last_motion_t[i] - self.assist_cfg.release_after_s  # > 0: past the release
+            on = since <= self.release_ramp_s
+            tc = self.assist_cfg.timeconst * 25.0 ** float(np.clip(since / self.release_ramp_s, 0.0, 1.0))
+            self.m.eq_solref[s.weld, 0] = tc
         if on and not self.assist_active[i]:
             d.mocap_pos[s.mocap] = d.xpos[s.root_body]
             d.mocap_quat[s.mocap] = d.xquat[s.root_body]

@@ -59,6 +59,11 @@ class CollabConfig:
     hand_max_force: float = 40.0  # the wrist spring's force bound (ImpedanceConfig.max_force) [N]
     hand_k_rot: float = 25.0  # wrist rotational stiffness (ImpedanceConfig.k_rot) [N m/rad]
     base_assist: str = "walk"  # the sim's base assist (BaseAssistConfig.mode): walking needs it (docs/tasks.md), reported
+    assist_release_ramp_s: float = 0.0  # 'walk': the band softens over this long after its release (0: off at once)
+    # > 0: the script waits at the end of the approach (hands out at the pre-grasp points) until neither robot's base
+    # assist has been on for stand_calm_s, at most this long [s]: the band's release then happens before the touch
+    stand_gate_s: float = 0.0
+    stand_calm_s: float = 1.0
     noise: PoseNoiseConfig = field(default_factory=PoseNoiseConfig)
     script: ScriptConfig = field(default_factory=ScriptConfig)
     grasp: GraspConfig = field(default_factory=GraspConfig)
@@ -123,7 +128,7 @@ def run_collab_trial(world: CollabWorld, seed: int, episode_ix: int = 0, video: 
     for b in world.ped_bodies:  # move the pedestal(s) with the object
         m.body_pos[b] = world.ped_pos0[b] + np.array([obj.pos[0], obj.pos[1], 0.0])
     pls = placements(plan, cfg.start_back_m)
-    sim = MultiG1Sim(m, pls, assist=BaseAssistConfig(mode=cfg.base_assist))
+    sim = MultiG1Sim(m, pls, assist=BaseAssistConfig(mode=cfg.base_assist), assist_release_ramp_s=cfg.assist_release_ramp_s)
     q = sim.home_qpos.copy()
     q[world.obj_qpos:world.obj_qpos + 3] = obj.pos
     q[world.obj_qpos + 3:world.obj_qpos + 7] = [np.cos(obj.yaw / 2), 0.0, 0.0, np.sin(obj.yaw / 2)]
@@ -146,9 +151,12 @@ def run_collab_trial(world: CollabWorld, seed: int, episode_ix: int = 0, video: 
         timelines.append(robot_timeline(start, (pr.base_pos.copy(), pls[i].yaw), plan.robots[i], cfg.compliance,
                                         cfg.script, PALM_AXIS, place_drop_m=cfg.dest_gap_m))
     end = max(t.end for t in timelines)
+    t_gate = max(k.t for tl in timelines for k in tl.keys if k.phase == "approach")
+    gate_done = cfg.stand_gate_s <= 0
+    calm = waited = 0.0  # the script's clock is t - waited
     squeeze_axes = [r.normals.copy() if cfg.unidirectional and cfg.squeeze_axis == "world" else None
                     for r in plan.robots]
-    limit = end + 1.0 if time_limit_s is None else time_limit_s
+    limit = end + 1.0 + max(cfg.stand_gate_s, 0.0) if time_limit_s is None else time_limit_s
     d = sim.d
     hand_bodies = [{s.wrist_bodies[0]} for s in sim.slots] + [{s.wrist_bodies[1]} for s in sim.slots]
     hand_bodies = [hand_bodies[0], hand_bodies[2], hand_bodies[1], hand_bodies[3]]  # r0 L, r0 R, r1 L, r1 R
@@ -180,10 +188,18 @@ def run_collab_trial(world: CollabWorld, seed: int, episode_ix: int = 0, video: 
     try:
         for step in range(n):
             t = step * loop.control_dt
+            t_script = t - waited
+            if not gate_done and t_script >= t_gate:
+                calm = 0.0 if any(sim.assist_active) else calm + loop.control_dt
+                if calm >= cfg.stand_calm_s or waited >= cfg.stand_gate_s:
+                    gate_done = True
+                else:
+                    waited += loop.control_dt
+                    t_script = t - waited
             cmds = []
             for tl in timelines:
-                g, phase, comp = tl.at(t)
-                gp, _, _ = tl.at(t + preview)
+                g, phase, comp = tl.at(t_script)
+                gp, _, _ = tl.at(t_script + preview)
                 cmds.append(GlobalCommand(g, np.full(2, comp), np.zeros(2), gp, squeeze_axes[len(cmds)]))
             loop.step([lambda c, p, cm=cm: c.step_global(cm, p) for cm in cmds])
             assist_s += loop.control_dt * float(any(sim.assist_active))
