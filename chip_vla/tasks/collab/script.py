@@ -44,6 +44,8 @@ class ScriptConfig:
     place_s: float = 2.5
     release_s: float = 1.5
     release_m: float = 0.12  # wrists back out along the normals on release [m]
+    # 1/k of the hands until the touch ends (settle .. touch: free space) [m/N]; None: the trial's compliance
+    reach_compliance: float | None = None
 
 
 @dataclass(frozen=True)
@@ -145,19 +147,20 @@ def robot_timeline(start: GlobalTargets, start_pelvis: tuple[np.ndarray, float],
     lifted = GlobalTargets(plan.head_pos + [0.0, 0.0, cfg.head_lift_m], head_rot, plan.grasp + up, palms)
     walk_dist = float(np.linalg.norm(pel1[:2] - p0[:2]))
     start = replace(start, wrist_rot=raised.wrist_rot)
-    keys = [Keyframe(0.0, "settle", start, compliance), Keyframe(cfg.settle_s, "settle", start, compliance)]
+    rc = compliance if cfg.reach_compliance is None else cfg.reach_compliance
+    keys = [Keyframe(0.0, "settle", start, rc), Keyframe(cfg.settle_s, "settle", start, rc)]
     t = cfg.settle_s + cfg.raise_s
-    keys.append(Keyframe(t, "walk", raised, compliance))
+    keys.append(Keyframe(t, "walk", raised, rc))
     if walk_dist > 0.02 or abs(dyaw) > 0.02:
         t += max(1.0, walk_dist / cfg.walk_speed)
-        keys.append(Keyframe(t, "walk", walk, compliance))
+        keys.append(Keyframe(t, "walk", walk, rc))
         t += 1.0
-        keys.append(Keyframe(t, "walk", walk, compliance))
+        keys.append(Keyframe(t, "walk", walk, rc))
     for dt, phase, tg in ((cfg.approach_s, "approach", pre), (cfg.touch_s, "touch", touch),
                           (cfg.grasp_s, "grasp", grasp), (cfg.squeeze_s, "grasp", grasp),
                           (cfg.lift_s, "lift", lifted), (cfg.hold_s, "hold", lifted)):
         t += dt
-        keys.append(Keyframe(t, phase, tg, compliance))
+        keys.append(Keyframe(t, phase, tg, rc if phase in ("approach", "touch") else compliance))
     if cfg.transport_m > 0:
         shift = np.array([0.0, cfg.transport_m, 0.0])
         moved = replace(lifted, head_pos=lifted.head_pos + shift, wrist_pos=lifted.wrist_pos + shift)
