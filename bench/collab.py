@@ -66,7 +66,7 @@ def _targets_at(pts, t: float, z: float, sway_phase: float):
     return GlobalTargets(head, R, wr)
 
 
-def global_tracking(seeds: int, duration: float, noise: float) -> dict:
+def global_tracking(seeds: int, duration: float, noise: float, path_root_offset: bool = False) -> dict:
     from chip_vla.rotations import rotation_angle
     from chip_vla.runtime.control.controller import ModelBasedController
     from chip_vla.runtime.control.global_tracking import (
@@ -82,7 +82,8 @@ def global_tracking(seeds: int, duration: float, noise: float) -> dict:
     g1 = build_model()
     pos_e, rot_e, wr_e, falls, walked = [], [], [], 0, []
     for s in range(seeds):
-        cfg = GlobalTrackingConfig(noise=PoseNoiseConfig(pos_noise_m=noise, yaw_noise_rad=noise, seed=s))
+        cfg = GlobalTrackingConfig(noise=PoseNoiseConfig(pos_noise_m=noise, yaw_noise_rad=noise, seed=s),
+                                   path_root_offset=path_root_offset)
         ctrl = GlobalTrackingController(ModelBasedController(g1), cfg)
         loop = SimControlLoop(g1, ctrl, assist=BaseAssistConfig(mode="walk"))
         loop.reset()
@@ -165,10 +166,13 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per tracking trajectory")
     ap.add_argument("--noise", type=float, default=0.0, help="pose-estimate white noise (m and rad)")
     ap.add_argument("--rtf-duration", type=float, default=10.0)
+    ap.add_argument("--path-root-offset", action="store_true",
+                    help="GlobalTrackingConfig.path_root_offset (the planner path shifted to the root at reset)")
     args = ap.parse_args()
     out = {}
     print("global 3-point tracking (world frame, walking):", flush=True)
-    out.update(global_tracking(args.seeds, args.duration, args.noise))
+    out.update(global_tracking(args.seeds, args.duration, args.noise, args.path_root_offset))
+    out["path_root_offset"] = args.path_root_offset
     out.update(two_robot_rtf(args.rtf_duration))
     out["loadavg"] = os.getloadavg()
     hp, hr, wp = out["global_head_pos_err_m"], out["global_head_rot_err_rad"], out["global_wrist_pos_err_m"]
