@@ -126,3 +126,22 @@ def test_cli_registry_contract():
                                                                 "--hands", "right"])
     assert args.out == "x" and args.forces == (2.0, 5.0) and args.hands == "right"
     assert args._run is cli_demo.run
+
+
+def test_learned_controller_pushed_beside_the_model_based_reference(demo, tmp_path):
+    """--controller learned: the hybrid (bench/chip_policies/chip.onnx) is pushed; --reference overlays a run."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from chip_vla.runtime.control.factory import ControllerChoice
+
+    onnx = Path(__file__).resolve().parent.parent / "bench" / "chip_policies" / "chip.onnx"
+    out, ref = demo
+    cfg = replace(TINY, hands=("right",), compliances=(0.02,), signs=(1,), video=False,
+                  controller=ControllerChoice("learned", str(onnx)))
+    s = run_compliance_demo(tmp_path, cfg, progress=False, reference=out / "results.json")
+    assert s["controller"] == f"learned:{onnx}" and ref["controller"] == "model"
+    assert json.loads((tmp_path / "results.json").read_text())["config"]["controller"]["kind"] == "learned"
+    pts = s["points"]
+    assert len(pts) == 1 and pts[0]["hand"] == "right" and np.isfinite(pts[0]["disp_along_signed"])
+    assert (tmp_path / "hooke.png").stat().st_size > 10_000

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 from chip_vla.app.compliance_demo import AXES, DemoConfig, run_compliance_demo
 from chip_vla.app.compliance_report import format_summary
+from chip_vla.runtime.control.factory import ControllerChoice, ControllerChoiceError
 
 __all__ = ["DemoConfig", "format_summary", "run_compliance_demo"]
 
@@ -33,15 +36,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=d.workers, help="processes (at most one per hand)")
     parser.add_argument("--quick", action="store_true", help="fewer pushes (1/k 0, 0.02, 0.05; 5 and 20 N)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--controller", choices=("model", "learned"), default="model",
+                        help="the controller pushed: model-based, or the learned hybrid (needs --controller-onnx)")
+    parser.add_argument("--controller-onnx", default=None, help="with --controller learned: the policy file, e.g. "
+                                                                  "bench/chip_policies/chip.onnx")
+    parser.add_argument("--reference", default=None, metavar="RESULTS_JSON",
+                        help="results.json of another run (e.g. the model-based controller's) to plot beside")
 
 
 def run(args: argparse.Namespace) -> int:
+    try:
+        choice = ControllerChoice(args.controller, args.controller_onnx)
+    except ControllerChoiceError as e:
+        print(f"chip-vla compliance-demo: {e}", file=sys.stderr)
+        return 2
+    if args.reference is not None and not Path(args.reference).is_file():
+        print(f"chip-vla compliance-demo: --reference {args.reference}: no such file (a results.json of an "
+              f"earlier compliance-demo run)", file=sys.stderr)
+        return 2
     cfg = DemoConfig(hands=tuple(h.strip() for h in args.hands.split(",") if h.strip()),
                      compliances=tuple(args.compliances), forces=tuple(args.forces), axis=args.axis,
-                     video=not args.no_video, video_pushes=args.video_pushes, workers=args.workers)
+                     video=not args.no_video, video_pushes=args.video_pushes, workers=args.workers,
+                     controller=choice)
     if args.quick:
         cfg = replace(cfg, compliances=(0.0, 0.02, 0.05), forces=(2.0, 5.0, 20.0))
-    s = run_compliance_demo(args.out, cfg, progress=not args.no_progress)
+    s = run_compliance_demo(args.out, cfg, progress=not args.no_progress, reference=args.reference)
     print(format_summary(s))
     o = s["outputs"]
     print("outputs:")

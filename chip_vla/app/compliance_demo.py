@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from chip_vla.app.compliance_report import concat_videos, plot_hooke, write_rerun
+from chip_vla.runtime.control.factory import ControllerChoice
 
 AXES = {"x": 0, "y": 1, "z": 2}
 _ARROW_RGBA = (1.0, 0.15, 0.1, 1.0)
@@ -61,6 +62,7 @@ class DemoConfig:
     log_hz: float = 50.0  # rerun time-series rate [Hz of sim time]
     workers: int = 2  # processes (one per hand at most); 1 = run in this process
     assist: str = "hold"  # base assist of the Hooke test (pelvis softly held)
+    controller: ControllerChoice = ControllerChoice()  # the controller pushed: model-based, or learned (ONNX hybrid)
 
     def __post_init__(self) -> None:
         bad = [h for h in self.hands if h not in ("left", "right")]
@@ -132,7 +134,10 @@ def _hand_sweep(hand_name: str, cfg: DemoConfig, model_config, seg_path: str | N
             if self.hook is not None:
                 self.hook(self, cmd)
 
-    loop = RecordingLoop(g1, assist=BaseAssistConfig(mode=cfg.assist))  # type: ignore[arg-type]
+    from chip_vla.runtime.control.factory import make_controller
+
+    loop = RecordingLoop(g1, controller=make_controller(cfg.controller, g1),  # type: ignore[arg-type]
+                         assist=BaseAssistConfig(mode=cfg.assist))
     loop.reset()
     hold = ex.move_to(loop, ex.PUSH_POSE)
     dt = loop.control_dt
@@ -273,10 +278,12 @@ def summarize(points: list[dict], cfg: DemoConfig) -> list[dict]:
 
 
 def run_compliance_demo(out_dir: str | Path = "outputs/demo", config: DemoConfig | None = None,
-                        model_config=None, progress: bool = True) -> dict:
+                        model_config=None, progress: bool = True, reference: str | Path | None = None) -> dict:
     """Run the compliance demo and write its outputs to ``out_dir``; returns the summary dict.
 
     model_config: a :class:`~chip_vla.runtime.g1.G1ModelConfig` (default: the default G1).
+    reference: the ``results.json`` of another run (e.g. the model-based controller's) whose points the
+    Hooke plot shows beside this run's (crosses), labelled with its controller.
     The returned dict is what ``results.json`` holds, plus ``outputs`` (paths).
     """
     import multiprocessing as mp
@@ -319,7 +326,11 @@ def run_compliance_demo(out_dir: str | Path = "outputs/demo", config: DemoConfig
         bar.close()
 
     points = [p for r in results for p in r["points"]]
-    png = plot_hooke(points, cfg, out / "hooke.png")
+    ref = None
+    if reference is not None:
+        r = json.loads(Path(reference).read_text())
+        ref = (r["points"], str(r.get("controller", "model")))
+    png = plot_hooke(points, cfg, out / "hooke.png", reference=ref)
     mp4 = out / "compliance_demo.mp4"
     seg_list = [r["video_segment"] for r in results if r["video_segment"]]
     n_frames = concat_videos(seg_list, mp4, cfg.fps) if seg_list else 0
@@ -339,6 +350,7 @@ def run_compliance_demo(out_dir: str | Path = "outputs/demo", config: DemoConfig
         "what": "Hooke's law at the wrists: constant force at the wrist site, steady displacement in the root "
                 "frame (mean of the last avg_s of the push)",
         "config": asdict(cfg),
+        "controller": cfg.controller.name,
         "assists": assists,
         "timestep_s": results[0]["timestep"], "control_dt_s": results[0]["control_dt"],
         "per_compliance": per_c,

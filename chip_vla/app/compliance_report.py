@@ -13,8 +13,12 @@ if TYPE_CHECKING:
     from chip_vla.app.compliance_demo import DemoConfig
 
 
-def plot_hooke(points: list[dict], cfg: DemoConfig, path: Path) -> Path:
-    """Displacement vs force along the push axis, per hand, with the ideal (1/k) f lines."""
+def plot_hooke(points: list[dict], cfg: DemoConfig, path: Path,
+               reference: tuple[list[dict], str] | None = None) -> Path:
+    """Displacement vs force along the push axis, per hand, with the ideal (1/k) f lines.
+
+    reference: (points, controller name) of another run, drawn as crosses in the same colours.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -37,6 +41,10 @@ def plot_hooke(points: list[dict], cfg: DemoConfig, path: Path) -> Path:
             if ex:
                 ax.plot([p["force_nominal"] for p in ex], [100 * p["disp_along_signed"] for p in ex], "o", mfc="none",
                         mec=col, ms=8, label=f"excluded (1/k = {c:g})")
+            if reference is not None:
+                rp = [p for p in reference[0] if p["hand"] == hand and p["compliance"] == c and not p["excluded"]]
+                ax.plot([p["force_nominal"] for p in rp], [100 * p["disp_along_signed"] for p in rp], "x", color=col,
+                        ms=7, mew=1.5, label=f"{reference[1]} (1/k = {c:g})" if c == cfg.compliances[0] else None)
         ax.axhline(0, color="0.6", lw=0.6)
         ax.axvline(0, color="0.6", lw=0.6)
         ax.set_xlabel(f"force along world {cfg.axis} [N] (applied at the wrist site)")
@@ -44,8 +52,10 @@ def plot_hooke(points: list[dict], cfg: DemoConfig, path: Path) -> Path:
         ax.grid(alpha=0.3)
     axs[0][0].set_ylabel("steady displacement along the force (root frame) [cm]")
     axs[0][-1].legend(fontsize=8, loc="upper left")
-    fig.suptitle(f"Hooke's law at the wrist: measured (dots) vs (1/k) f (lines); base assist '{cfg.assist}' "
-                 f"(pelvis held)", fontsize=10)
+    who = cfg.controller.name
+    vs = f"; crosses: {reference[1]}" if reference is not None else ""
+    fig.suptitle(f"Hooke's law at the wrist ({who} controller): measured (dots) vs (1/k) f (lines){vs}; base assist "
+                 f"'{cfg.assist}' (pelvis held)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -51,12 +51,14 @@ def move_to(loop: SimControlLoop, wrist_pos: np.ndarray, seconds: float = 1.5,
 
     free_orientation: let the reference IK choose the wrist orientation (position-only IK with the
         null-space posture) during the move, then hold the reached pose — a reachable target away
-        from the wrist joint limits.
+        from the wrist joint limits. Only for a controller with a reference IK (the model-based one); any
+        other :class:`LocalController` keeps the start orientation.
     """
     import dataclasses
 
-    ik = loop.controller.ik
-    ik_cfg = ik.cfg
+    ik = getattr(loop.controller, "ik", None)
+    free_orientation = free_orientation and ik is not None
+    ik_cfg = ik.cfg if ik is not None else None
     if free_orientation:
         ik.cfg = dataclasses.replace(ik_cfg, wrist_rot_weight=0.0)
     base = loop.hold_input()
