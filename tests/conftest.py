@@ -18,12 +18,7 @@ os.environ.setdefault("SVT_LOG", "1")
 # changes their outcome (measured: collab seed 1007 lifts with 1 thread, is pushed away with 2).
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
-try:  # numpy may already be loaded by a plugin: limit the pools it opened at run time too
-    from threadpoolctl import threadpool_limits
-
-    threadpool_limits(1)
-except ImportError:  # pragma: no cover - threadpoolctl ships with scikit-learn/scipy stacks, not required
-    pass
+# (set before numpy loads: no pytest plugin of this project imports it earlier, checked with threadpoolctl)
 
 
 # ----------------------------------------------------------------------------- data layer
