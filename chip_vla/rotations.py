@@ -11,6 +11,8 @@ Conventions
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from chip_vla.errors import ChipVlaError
@@ -37,6 +39,10 @@ def rot6d_to_matrix(x: np.ndarray, *, strict: bool = True) -> np.ndarray:
     x = np.asarray(x, dtype=np.float64)
     if x.shape[-1] != 6:
         raise RotationError(f"rot6d needs 6 values in the last axis, got shape {x.shape}")
+    if x.size <= _SMALL:  # the control loop decodes 3 rows per step: scalar arithmetic, same bits
+        R = _rot6d_rows(x.reshape(-1, 6).tolist(), strict)
+        if R is not None:
+            return R.reshape(*x.shape[:-1], 3, 3)
     a1, a2 = x[..., 0:3], x[..., 3:6]
     n1 = np.linalg.norm(a1, axis=-1, keepdims=True)
     b1 = a1 / np.maximum(n1, _EPS)
@@ -54,6 +60,32 @@ def rot6d_to_matrix(x: np.ndarray, *, strict: bool = True) -> np.ndarray:
     if np.any(bad):
         R[bad] = np.eye(3)
     return R
+
+
+_SMALL = 48  # up to 8 rot6d rows go through the scalar path
+
+
+def _rot6d_rows(rows: list[list[float]], strict: bool) -> np.ndarray | None:
+    """Gram–Schmidt on a few rows in Python floats, operation for operation as the array path (so the
+    result is bit-identical: the array path's norms and dot products are sequential sums of 3 terms).
+
+    Returns None for a row that cannot be decoded, so the array path raises or fills identity.
+    """
+    out = []
+    for a1x, a1y, a1z, a2x, a2y, a2z in rows:
+        n1 = math.sqrt(a1x * a1x + a1y * a1y + a1z * a1z)
+        m1 = n1 if n1 > _EPS else _EPS
+        b1x, b1y, b1z = a1x / m1, a1y / m1, a1z / m1
+        s = b1x * a2x + b1y * a2y + b1z * a2z
+        px, py, pz = a2x - s * b1x, a2y - s * b1y, a2z - s * b1z
+        n2 = math.sqrt(px * px + py * py + pz * pz)
+        if not (n1 >= 1e-6 and n2 >= 1e-6) or not math.isfinite(a1x + a1y + a1z + a2x + a2y + a2z):
+            return None
+        m2 = n2 if n2 > _EPS else _EPS
+        b2x, b2y, b2z = px / m2, py / m2, pz / m2
+        out.append((b1x, b1y, b1z, b2x, b2y, b2z,
+                    b1y * b2z - b1z * b2y, b1z * b2x - b1x * b2z, b1x * b2y - b1y * b2x))
+    return np.array(out, dtype=np.float64)
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:

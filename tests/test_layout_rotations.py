@@ -57,3 +57,28 @@ def test_quat_axis_angle_round_trips():
     # hand-computed: 90 deg about x, wxyz = (cos45, sin45, 0, 0)
     q = np.array([np.cos(np.pi / 4), np.sin(np.pi / 4), 0, 0])
     np.testing.assert_allclose(quat_to_matrix(q), [[1, 0, 0], [0, 0, -1], [0, 1, 0]], atol=1e-12)
+
+
+def _rot6d_array_path(x):
+    """The batched numpy path of rot6d_to_matrix, forced (more rows than the scalar path takes)."""
+    from chip_vla import rotations
+
+    x = np.asarray(x, float)
+    pad = np.tile(np.array([1.0, 0, 0, 0, 1, 0]), (rotations._SMALL // 6 + 1, 1))
+    return rot6d_to_matrix(np.concatenate([x.reshape(-1, 6), pad]), strict=False)[: x.size // 6]
+
+
+def test_rot6d_scalar_path_is_bit_identical_to_the_array_path():
+    """The control loop decodes 3 rows per step through Python floats: the same bits as numpy's path
+    (a changed last bit would change every chaotic closed-loop trajectory)."""
+    rng = np.random.default_rng(3)
+    for k in range(3000):
+        x = rng.normal(size=(3, 6)) * 10.0 ** rng.uniform(-6, 6)
+        if k % 3 == 0:  # near-parallel rows
+            x[:, 3:] = x[:, :3] * rng.uniform(0.5, 2) + rng.normal(size=(3, 3)) * 10.0 ** rng.uniform(-12, -2)
+        np.testing.assert_array_equal(rot6d_to_matrix(x, strict=False), _rot6d_array_path(x))
+    # undecodable rows: the scalar path hands over to the array path (identity when not strict, else raises)
+    bad = np.array([[0.0] * 6, [1.0, 0, 0, 2, 0, 0], [np.nan, 0, 0, 0, 1, 0]])
+    np.testing.assert_array_equal(rot6d_to_matrix(bad, strict=False), np.broadcast_to(np.eye(3), (3, 3, 3)))
+    with pytest.raises(RotationError, match="cannot be decoded"):
+        rot6d_to_matrix(bad[1])

@@ -149,3 +149,27 @@ def test_weld_breaks_above_the_force_limit_and_needs_reopening():
     assert g.holding(1) is None and g.state.must_open[1]
     run(m, d, g, [0.0, 0.0], 0.05)
     assert not g.state.must_open[1]
+
+
+def test_contact_and_weld_force_readers_match_mujoco():
+    """The compiled contact-force reader and the weld-force lookup give MuJoCo's own values."""
+    from chip_vla.tasks.contacts import Contacts
+
+    m, d, ink = ink_world(0.5, SURFACE_Z - 0.002)
+    settle(m, d, ink, 0.2)
+    assert d.ncon > 0
+    f6 = np.zeros(6)
+    want = []
+    for i in range(d.ncon):
+        mujoco.mj_contactForce(m, d, i, f6)
+        want.append(abs(float(f6[0])))
+    c = Contacts.read(m, d)
+    assert c.normal_force_n == want and c.geom1 == d.contact.geom1[: d.ncon].tolist()
+    m, d, g, tool = grasp_world(1.0, 0.005, GraspSpec(break_force_n=50.0))
+    run(m, d, g, [0.0, 1.0], 0.1)
+    run(m, d, g, [0.0, 1.0], 0.3, lift_rate=0.2)  # lifted off the table: the weld carries the 1 kg
+    obj = g.objects["tool"]
+    assert g.holding(1) == "tool"
+    eq = d.efc_type[: d.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY
+    rows = np.flatnonzero(eq & (d.efc_id[: d.nefc] == obj.eq))
+    assert g.weld_force(obj) == float(np.linalg.norm(d.efc_force[rows[:3]])) > 5.0

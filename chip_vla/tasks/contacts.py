@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from chip_vla.runtime.sim.contact_forces import normal_forces
+
 
 @dataclass(frozen=True)
 class Contacts:
@@ -26,15 +28,11 @@ class Contacts:
     @classmethod
     def read(cls, m: mujoco.MjModel, d: mujoco.MjData) -> Contacts:
         n = int(d.ncon)
-        g1 = d.contact.geom1[:n].tolist()
-        g2 = d.contact.geom2[:n].tolist()
+        con = d.contact
+        g1a, g2a = con.geom1[:n], con.geom2[:n]
         bid = m.geom_bodyid
-        f = []
-        f6 = np.zeros(6)
-        for i in range(n):
-            mujoco.mj_contactForce(m, d, i, f6)
-            f.append(abs(float(f6[0])))
-        return cls(g1, g2, [int(bid[g]) for g in g1], [int(bid[g]) for g in g2], f)
+        f = normal_forces(m, d).tolist()
+        return cls(g1a.tolist(), g2a.tolist(), bid[g1a].tolist(), bid[g2a].tolist(), f)
 
     def __len__(self) -> int:
         return len(self.geom1)

@@ -99,11 +99,14 @@ class GraspModel:
         d = self.d
         if not d.eq_active[obj.eq]:
             return 0.0
-        rows = np.flatnonzero((d.efc_type[: d.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
-                              & (d.efc_id[: d.nefc] == obj.eq))
-        if len(rows) < 3:
+        # the equality rows come first in the constraint arrays, each constraint's rows consecutive
+        ids = d.efc_id[: int(d.ne)].tolist()
+        if obj.eq not in ids:
             return 0.0
-        return float(np.linalg.norm(d.efc_force[rows[:3]]))
+        r0 = ids.index(obj.eq)
+        if ids[r0:r0 + 3] != [obj.eq] * 3 or d.efc_type[r0] != mujoco.mjtConstraint.mjCNSTR_EQUALITY:
+            return 0.0
+        return float(np.linalg.norm(d.efc_force[r0:r0 + 3]))
 
     # ------------------------------------------------------------------ actions
     def attach(self, hand: int, name: str) -> None:

@@ -104,12 +104,14 @@ class InkBoard:
         """Summed normal contact force [N] between the pad and the board surface."""
         m, d = self.m, self.d
         total = 0.0
-        pair = {self.pad_geom, self.surface_geom}
-        for i in range(d.ncon):
-            c = d.contact[i]
-            if {int(c.geom1), int(c.geom2)} == pair:
-                mujoco.mj_contactForce(m, d, i, self._f6)
-                total += abs(self._f6[0])
+        n = int(d.ncon)
+        if n == 0:
+            return total
+        g1, g2 = d.contact.geom1[:n], d.contact.geom2[:n]
+        pad, surf = self.pad_geom, self.surface_geom
+        for i in np.flatnonzero(((g1 == pad) & (g2 == surf)) | ((g1 == surf) & (g2 == pad))).tolist():
+            mujoco.mj_contactForce(m, d, i, self._f6)  # in contact order, as a running total
+            total += abs(self._f6[0])
         return total
 
     def cells_under_pad(self) -> np.ndarray:

@@ -94,4 +94,4 @@ def clamp_compliance(c: np.ndarray) -> tuple[np.ndarray, bool]:
     c = np.asarray(c, float)
     out = np.minimum(np.maximum(c, COMPLIANCE_MIN), COMPLIANCE_MAX)
     # float32 policies and interpolation give 0.05 + 1e-9: rounding, not a command out of range to warn about
-    return out, bool(np.any(np.abs(out - c) > 1e-6))
+    return out, bool((np.abs(out - c) > 1e-6).any())

@@ -230,8 +230,9 @@ class ModelBasedController:
     def _validate(self, cmd: ControlInput) -> tuple[ControlInput, np.ndarray, list[str]]:
         """A non-finite command holds the last valid one; 1/k clamped to its range (with a warning)."""
         warnings: list[str] = []
-        if not (np.all(np.isfinite(cmd.targets.pos)) and np.all(np.isfinite(cmd.targets.rot))
-                and np.all(np.isfinite(cmd.compliance)) and np.all(np.isfinite(cmd.hands))):
+        t = cmd.targets
+        if not (np.isfinite(t.pos).all() and np.isfinite(t.rot).all() and np.isfinite(cmd.compliance).all()
+                and np.isfinite(cmd.hands).all()):
             if self._last_valid is None:
                 raise ValueError("first controller command contains NaN/inf; nothing valid to hold")
             warnings.append("non-finite command rejected: holding the last valid targets")

@@ -57,5 +57,6 @@ mj_step = types.ExternalFunction("mj_step", _V2)
 mj_rne = types.ExternalFunction("mj_rne", types.void(_P, _P, types.int32, _P))  # (m, d, flg_acc, result)
 mj_jacSite = types.ExternalFunction("mj_jacSite", types.void(_P, _P, _P, _P, types.int32))  # jacp, jacr, site
 mj_mulM = types.ExternalFunction("mj_mulM", types.void(_P, _P, _P, _P))  # (m, d, res, vec)
+mj_contactForce = types.ExternalFunction("mj_contactForce", types.void(_P, _P, types.int32, _P))  # (m, d, id, f6)
 mju_mat2Quat = types.ExternalFunction("mju_mat2Quat", _V2)  # (quat, mat)
 mju_subQuat = types.ExternalFunction("mju_subQuat", types.void(_P, _P, _P))  # (res, qa, qb)

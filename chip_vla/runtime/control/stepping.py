@@ -28,6 +28,7 @@ def run_policy_step(loop: ControlLoop, prev: ControlInput, cmd: ControlInput, fp
     (compliance, closure and base commands are ``cmd``'s from the first period); yields the period index
     (1..n) after each, so the caller can update what it tracks per period and stop early."""
     n = control_periods(loop.control_dt, fps)
+    v0, v1 = prev.targets.to_vector(), cmd.targets.to_vector()  # the two ends, encoded once per policy step
     for i in range(1, n + 1):
-        loop.step(blend(prev, cmd, i / n))
+        loop.step(blend(prev, cmd, i / n, v0, v1))
         yield i

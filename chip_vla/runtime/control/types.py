@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from chip_vla import layout
-from chip_vla.rotations import RotationError, matrix_to_rot6d, rot6d_to_matrix
+from chip_vla.rotations import RotationError, rot6d_to_matrix
 from chip_vla.runtime.errors import ChipRuntimeError
 
 
@@ -31,7 +31,7 @@ class ThreePoint:
         v = np.asarray(v, dtype=np.float64)
         if v.shape != (27,):
             raise CommandError(f"3-point block must have 27 floats (3 x [pos 3, rot6d 6]), got shape {v.shape}")
-        if not np.all(np.isfinite(v)):
+        if not np.isfinite(v).all():
             bad = [layout.ACTION_NAMES[i] for i in np.flatnonzero(~np.isfinite(v))]
             raise CommandError(f"3-point targets contain NaN/inf at {bad[:4]}; expected finite values")
         blocks = v.reshape(3, 9)
@@ -42,18 +42,26 @@ class ThreePoint:
         return cls(pos=blocks[:, 0:3].copy(), rot=rot)
 
     def to_vector(self) -> np.ndarray:
-        return np.concatenate([np.concatenate([self.pos[i], matrix_to_rot6d(self.rot[i])]) for i in range(3)])
+        """The 27-float block: per point, position then rot6d (the first two rows of its rotation)."""
+        rot6d = np.asarray(self.rot, dtype=np.float64)[:, :2, :].reshape(3, 6)
+        return np.concatenate((np.asarray(self.pos, dtype=np.float64), rot6d), axis=1).reshape(27)
 
     def copy(self) -> ThreePoint:
         return ThreePoint(self.pos.copy(), self.rot.copy())
 
 
-def blend(prev: ControlInput, cmd: ControlInput, s: float) -> ControlInput:
+def blend(prev: ControlInput, cmd: ControlInput, s: float, prev_vec: np.ndarray | None = None,
+          cmd_vec: np.ndarray | None = None) -> ControlInput:
     """``cmd`` with its 3-point targets a fraction ``s`` of the way from ``prev``'s (linear in position and
-    rot6d, re-orthonormalised); compliance, closure and base commands are ``cmd``'s. ``s >= 1`` is ``cmd``."""
+    rot6d, re-orthonormalised); compliance, closure and base commands are ``cmd``'s. ``s >= 1`` is ``cmd``.
+
+    prev_vec / cmd_vec: the targets' 27-float vectors when the caller has them already (one policy step
+    blends the same two commands several times)."""
     if s >= 1.0:
         return cmd
-    v = (1.0 - s) * prev.targets.to_vector() + s * cmd.targets.to_vector()
+    v0 = prev.targets.to_vector() if prev_vec is None else prev_vec
+    v1 = cmd.targets.to_vector() if cmd_vec is None else cmd_vec
+    v = (1.0 - s) * v0 + s * v1
     return ControlInput(ThreePoint.from_vector(v), cmd.compliance, cmd.hands, cmd.base)
 
 

@@ -29,6 +29,14 @@ _BAD_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQ
                  mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADCTRL)
 
 
+def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+    """``idx`` as a slice when it is a contiguous ascending range (indexing by it then needs a copy)."""
+    idx = np.asarray(idx)
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
+
+
 class SimulationError(ChipRuntimeError, RuntimeError):
     """The physics diverged (NaN/inf in the state) or the sim was misused."""
 
@@ -72,6 +80,11 @@ class G1Sim:
         self._weld = mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_EQUALITY, ASSIST_WELD)
         self._mocap = self.m.body_mocapid[g1.body(ASSIST_ANCHOR)]
         self._coupling: list = []
+        self._coupling_layout: tuple | None = None  # (joint arrays, span, slots, qpos slice, dof slice)
+        self._qpos, self._qvel = self.d.qpos, self.d.qvel  # views into d, read every step
+        self._jq, self._jd = (_as_slice(a) for a in (g1.joint_qpos, g1.joint_dof))  # slices where contiguous
+        self._biasprm, self._ctrl = self.m.actuator_biasprm, self.d.ctrl
+        self._warn_ix = np.array([int(w) for w in _BAD_WARNINGS])
         self._last_motion_t = -1e9
         self._ctrl0 = np.zeros(self.m.nu)
         self.m.eq_solref[self._weld] = [self.assist_cfg.timeconst, 1.0]
@@ -95,15 +108,15 @@ class G1Sim:
         self._assist_target = None
         self.d.eq_active[self._weld] = 0
         self._last_motion_t = -1e9
-        self._bad_counts = [int(self.d.warning[w].number) for w in _BAD_WARNINGS]
+        self._bad_counts = self.d.warning.number[self._warn_ix].tolist()
         mujoco.mj_forward(self.m, self.d)
         return self.proprio()
 
     def proprio(self) -> Proprio:
-        d = self.d
-        return Proprio(q=d.qpos[self.g1.joint_qpos].copy(), dq=d.qvel[self.g1.joint_dof].copy(),
-                       base_pos=d.qpos[0:3].copy(), base_quat=d.qpos[3:7].copy(),
-                       base_linvel=d.qvel[0:3].copy(), base_angvel=d.qvel[3:6].copy(), time=float(d.time))
+        qpos, qvel = self._qpos, self._qvel
+        return Proprio(q=qpos[self._jq].copy(), dq=qvel[self._jd].copy(), base_pos=qpos[0:3].copy(),
+                       base_quat=qpos[3:7].copy(), base_linvel=qvel[0:3].copy(), base_angvel=qvel[3:6].copy(),
+                       time=float(self.d.time))
 
     def three_point_r(self) -> tuple[np.ndarray, np.ndarray]:
         """Measured 3-point poses in the root frame: pos (3, 3), rot (3, 3, 3)."""
@@ -124,36 +137,49 @@ class G1Sim:
     # ------------------------------------------------------------------ commands
     def apply(self, cmd: MotorCommand) -> None:
         """Set the 29 motor channels: tau = kp (q - q_m) + kd (dq - dq_m) + tau_ff, clipped by the motors."""
-        m = self.m
-        m.actuator_biasprm[:, 1] = -cmd.kp
-        m.actuator_biasprm[:, 2] = -cmd.kd
+        self._biasprm[:, 1] = -cmd.kp
+        self._biasprm[:, 2] = -cmd.kd
         self._ctrl0 = cmd.kp * cmd.q + cmd.kd * cmd.dq + cmd.tau
-        self.d.ctrl[:] = self._ctrl0
+        self._ctrl[:] = self._ctrl0
         self._coupling = self._merge_coupling(cmd)
 
     def _merge_coupling(self, cmd: MotorCommand) -> list:
         """All coupling blocks as one dense block over the span of their joints (one matvec per step)."""
         if not cmd.coupling:
             return []
-        lo = min(int(idx.min()) for idx, _, _ in cmd.coupling)
-        hi = max(int(idx.max()) for idx, _, _ in cmd.coupling) + 1
-        C = np.zeros((hi - lo, hi - lo))
-        E = np.zeros((hi - lo, hi - lo))
-        for idx, Ci, Ei in cmd.coupling:
+        joints = tuple(idx for idx, _, _ in cmd.coupling)
+        cached = self._coupling_layout
+        if cached is None or len(cached[0]) != len(joints) or any(
+                a is not b for a, b in zip(cached[0], joints, strict=True)):
+            # the controller sends the same joint-index arrays every step: the layout is worked out once
+            cached = self._coupling_layout = (joints, *self._coupling_slots(joints))
+        _, span, slots, qs, ds = cached
+        n_span = span.stop - span.start
+        C = np.zeros((n_span, n_span))
+        E = np.zeros((n_span, n_span))
+        for slot, (_, Ci, Ei) in zip(slots, cmd.coupling, strict=True):
+            C[slot] = Ci
+            E[slot] = Ei
+        return [(span, C, E, cmd.q[span].copy(), cmd.dq[span].copy(), qs, ds)]
+
+    def _coupling_slots(self, joints: tuple[np.ndarray, ...]) -> tuple[slice, list, slice, slice]:
+        """Where each coupling block goes in the merged block: (joint span, per-block index, qpos, dof slices)."""
+        lo = min(int(idx.min()) for idx in joints)
+        hi = max(int(idx.max()) for idx in joints) + 1
+        slots = []
+        for idx in joints:
             i0, n = int(idx[0]) - lo, len(idx)
             if n and int(idx[-1]) - int(idx[0]) == n - 1 and bool(np.all(np.diff(idx) == 1)):  # contiguous: slices
-                C[i0:i0 + n, i0:i0 + n] = Ci
-                E[i0:i0 + n, i0:i0 + n] = Ei
+                slots.append((slice(i0, i0 + n), slice(i0, i0 + n)))
             else:
                 ii = np.asarray(idx) - lo
-                C[np.ix_(ii, ii)] = Ci
-                E[np.ix_(ii, ii)] = Ei
+                slots.append(np.ix_(ii, ii))
         qa, da = self.g1.joint_qpos, self.g1.joint_dof
         qs = slice(int(qa[lo]), int(qa[hi - 1]) + 1)
         ds = slice(int(da[lo]), int(da[hi - 1]) + 1)
         if qs.stop - qs.start != hi - lo or ds.stop - ds.start != hi - lo:
             raise SimulationError("coupled joints must have contiguous qpos/dof addresses")
-        return [(slice(lo, hi), C, E, cmd.q[lo:hi].copy(), cmd.dq[lo:hi].copy(), qs, ds)]
+        return slice(lo, hi), slots, qs, ds
 
     def set_assist_target(self, root_pos_w: np.ndarray, root_yaw: float, active: bool) -> None:
         """Where the base assist pulls the pelvis (the planner's root path); ``active`` for mode 'walk'.
@@ -184,7 +210,7 @@ class G1Sim:
         d.qfrc_applied[:] = 0.0
         for k in range(2):
             f = self.external_force[k]
-            if np.any(f):
+            if f.any():
                 mujoco.mj_applyFT(self.m, d, f, np.zeros(3), d.site_xpos[self._wrist_sites[k]],
                                   self._wrist_bodies[k], d.qfrc_applied)
 
@@ -205,8 +231,8 @@ class G1Sim:
         else:
             mujoco.mj_step(self.m, self.d, nstep=n)
         # MuJoCo resets the data by itself when the state blows up; its warning counters tell
-        counts = [int(self.d.warning[w].number) for w in _BAD_WARNINGS]
-        if counts != self._bad_counts or not (np.all(np.isfinite(self.d.qpos)) and np.all(np.isfinite(self.d.qvel))):
+        counts = self.d.warning.number[self._warn_ix].tolist()
+        if counts != self._bad_counts or not (np.isfinite(self._qpos).all() and np.isfinite(self._qvel).all()):
             what = [w.name for w, a, b in zip(_BAD_WARNINGS, counts, self._bad_counts, strict=True) if a != b]
             self._bad_counts = counts
             raise SimulationError(f"simulation diverged at t={self.d.time:.3f} s (NaN/inf/huge values: "

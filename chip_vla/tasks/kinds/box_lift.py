@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from chip_vla.tasks.contacts import Contacts
@@ -24,12 +26,14 @@ class _BoxMonitor(KindMonitor):
         self.table = geom_id(env.m, "table_geom")
         self.floor = geom_id(env.m, "floor")
         self.hands = env.hand_link_bodies[0] | env.hand_link_bodies[1]
+        self.corners = _CORNERS * (np.array(env.scene.layout.box_size) / 2)  # box frame [m]
 
     def observe(self, contacts: Contacts) -> dict:
         d, L = self.env.d, self.env.scene.layout
         Rb = d.xmat[self.box].reshape(3, 3)
-        bottom = float(np.min(d.xpos[self.box][2] + (_CORNERS * (np.array(L.box_size) / 2)) @ Rb.T[:, 2]))
-        return dict(box_pos=tuple(d.xpos[self.box]), box_speed_mps=float(np.linalg.norm(d.cvel[self.box][3:])),
+        bottom = float((d.xpos[self.box][2] + self.corners @ Rb.T[:, 2]).min())
+        v = d.cvel[self.box][3:]
+        return dict(box_pos=tuple(d.xpos[self.box].tolist()), box_speed_mps=math.sqrt(float(v.dot(v))),  # = norm
                     box_bottom_z=bottom, box_on_table=contacts.geom_pair(self.box_geom, self.table),
                     box_on_floor=contacts.geom_pair(self.box_geom, self.floor),
                     box_hand_contact=contacts.body_geom_pair(self.hands, [self.box_geom]),
