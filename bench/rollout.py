@@ -10,7 +10,9 @@ Prints a table, then ends with ONE JSON line (the last line of stdout):
 * ``policy_latency_ms_p50`` / ``_p95``: the runner's query latency in that loop (steady state:
   the first, warm-up call is reported apart as ``policy_warmup_ms``). ``--runtime onnx`` (default, as
   ``chip-vla eval`` on a CPU) runs the cached ONNX export; ``--compare-torch`` adds the same loop with
-  the torch checkpoint (``torch_`` prefixed figures).
+  the torch checkpoint (``torch_`` prefixed figures). Measured after a 0.5 s warm-up episode
+  (``rollout_warmup_s``: numba's kernels, the GL context, the ONNX session), which an evaluation worker
+  pays once, not per trial.
 * ``eval20_wall_s``: ``run_eval`` of 20 trials with the 120 s limit and ``--workers 2`` (target <= 300, issue 15),
   with the trials' mean simulated time (an untrained policy fails early, which makes it shorter).
 * with ``--full``: ``success_<task>`` of a checkpoint per task (``--full-checkpoints task=DIR,...``).
@@ -44,7 +46,18 @@ def closed_loop(checkpoint: str, task_id: str, seed: int, sim_seconds: float) ->
     from chip_vla.tasks.env import TaskEnv
     from chip_vla.tasks.success import Verdict
 
+    # one-off costs of a fresh process (numba's kernels loaded from disk, the first GL context, the ONNX
+    # session's first runs) are paid once per evaluation worker, not per episode: 0.5 s of a warm-up
+    # episode first, timed apart
+    t_w = time.perf_counter()
     runner = make_runner(checkpoint=checkpoint)
+    env = TaskEnv(load_task(task_id))
+    obs = env.reset(seed + 10_000)
+    runner.reset(env, seed + 10_000)
+    for _ in range(10):
+        obs = env.step(runner.select_action(obs)).obs
+    env.close()
+    warmup_s = time.perf_counter() - t_w
     env = TaskEnv(load_task(task_id))
     obs = env.reset(seed)
     runner.reset(env, seed)
@@ -70,7 +83,7 @@ def closed_loop(checkpoint: str, task_id: str, seed: int, sim_seconds: float) ->
     env.close()
     return {"rollout_rtf": env.time_s / wall, "policy_latency_ms_p50": lat.get("p50"),
             "policy_latency_ms_p95": lat.get("p95"), "policy_warmup_ms": lat.get("warmup"),
-            "rollout_queries": runner.queries, "rollout_sim_s": round(env.time_s, 2),
+            "rollout_queries": runner.queries, "rollout_sim_s": round(env.time_s, 2), "rollout_warmup_s": warmup_s,
             "rollout_verdict_at_s": verdicts[0] if verdicts else None}
 
 

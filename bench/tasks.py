@@ -8,6 +8,8 @@ Prints a table, then ends with ONE JSON line (the last line of stdout):
 * ``expert_rtf`` — real-time factor (simulated s / wall s) of one full expert trial of each task
   without cameras, in this process on one core (mean over the tasks; per task too);
 * ``record_rtf`` — the same with the stereo pair rendered at 20 Hz (as when recording demos);
+  both after a warm-up trial of 0.5 s per task (``warmup_s``: numba's kernels loaded, the first GL context),
+  which a collection worker pays once, not per episode; each timed trial includes building its scene;
   ``*_rtf_cpu`` — simulated s per CPU s of this process (render threads included): what an unloaded
   core gives, printed beside the wall figures with the load average (issue 15 targets: expert 8, record 2).
 
@@ -34,13 +36,14 @@ TASKS = ("wipe_whiteboard", "hold_and_wipe", "box_lift")
 TARGETS = {"expert_rtf": 8.0, "record_rtf": 2.0}  # issue 15 (>=)
 
 
-def rtf_trial(task_id: str, seed: int, render: bool) -> dict:
+def rtf_trial(task_id: str, seed: int, render: bool, time_limit_s: float | None = None) -> dict:
     from chip_vla.tasks import load_task
     from chip_vla.tasks.evaluate import TrialConfig, run_trial
     from chip_vla.tasks.policy import PolicySpec
 
     t0, c0 = time.perf_counter(), time.process_time()
-    r = run_trial(TrialConfig(task=load_task(task_id), policy=PolicySpec(), seed=seed, episode_ix=0, render=render))
+    r = run_trial(TrialConfig(task=load_task(task_id), policy=PolicySpec(), seed=seed, episode_ix=0, render=render,
+                              time_limit_s=time_limit_s))
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     return {"task": task_id, "render": render, "sim_s": r.time_s, "wall_s": wall, "rtf": r.time_s / wall,
             "cpu_s": cpu, "rtf_cpu": r.time_s / cpu, "success": r.success, "load": os.getloadavg()[0]}
@@ -84,6 +87,13 @@ def main() -> int:
     if not args.no_rtf:
         for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ.setdefault(k, "1")
+        # one-off costs of a fresh process (numba's kernels loaded from its disk cache, the first GL
+        # context) are paid once per worker, not per episode: a 0.5 s trial of each task first, timed apart
+        t0 = time.perf_counter()
+        for t in tasks:
+            rtf_trial(t, args.rtf_seed, True, time_limit_s=0.5)
+        out["warmup_s"] = round(time.perf_counter() - t0, 2)
+        print(f"warm-up (0.5 s trial of each task with the stereo pair, not counted): {out['warmup_s']:.1f} s wall")
         for render, key in ((False, "expert_rtf"), (True, "record_rtf")):
             rs = [rtf_trial(t, args.rtf_seed, render) for t in tasks]
             for r in rs:
