@@ -261,3 +261,26 @@ def test_compiled_physics_coupling_equals_the_python_loop(g1):
         s.step(10)
     np.testing.assert_allclose(sims[1].d.qpos, sims[0].d.qpos, rtol=0, atol=1e-12)
     np.testing.assert_allclose(sims[1].d.ctrl, sims[0].d.ctrl, rtol=1e-12, atol=1e-12)
+
+
+def test_the_reference_path_is_selectable_per_episode():
+    """``ControllerChoice(impl="python")`` (``--controller-impl python``) runs a task episode on the numpy
+    reference controller and the sim's reference coupling loop, and says so in its name."""
+    from chip_vla.runtime.control.factory import ControllerChoice, ControllerChoiceError
+
+    with pytest.raises(ControllerChoiceError, match="--controller-impl must be one of compiled, python"):
+        ControllerChoice(impl="fortran")
+    spec = load_task("hold_and_wipe")
+    envs = {}
+    for impl in ("compiled", "python"):
+        env = TaskEnv(spec, controller=ControllerChoice(impl=impl))
+        obs = env.reset(0)
+        expert = make_expert(spec)
+        expert.reset(env, 0)
+        for _ in range(10):
+            obs = env.step(expert.select_action(obs)).obs
+        envs[impl] = env
+        assert env.loop.controller.cfg.impl == impl and env.sim.coupling_impl == impl
+    assert ControllerChoice(impl="python").name == "model:python" and ControllerChoice().name == "model"
+    # the two implementations agree to rounding over half a second of the closed loop
+    np.testing.assert_allclose(envs["python"].d.qpos, envs["compiled"].d.qpos, atol=1e-6)

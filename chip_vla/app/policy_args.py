@@ -66,11 +66,15 @@ def add_controller_arguments(p: argparse.ArgumentParser) -> None:
                         "learned (a learned CHIP policy, --controller-onnx)")
     g.add_argument("--controller-onnx", default=None, metavar="PATH",
                    help="--controller learned: the controller's ONNX file (e.g. bench/chip_policies/chip.onnx)")
+    g.add_argument("--controller-impl", default="compiled", choices=("compiled", "python"),
+                   help="--controller model: the compiled step (numba, default) or the numpy reference it is "
+                        "tested against (several times slower)")
 
 
 def controller_choice_from_args(args: argparse.Namespace) -> ControllerChoice:
-    """The :class:`ControllerChoice` of ``--controller`` / ``--controller-onnx``."""
-    return ControllerChoice(kind=args.controller, onnx=args.controller_onnx)
+    """The :class:`ControllerChoice` of ``--controller`` / ``--controller-onnx`` / ``--controller-impl``."""
+    return ControllerChoice(kind=args.controller, onnx=args.controller_onnx,
+                            impl=getattr(args, "controller_impl", "compiled"))
 
 
 def add_trial_output_arguments(p: argparse.ArgumentParser) -> None:

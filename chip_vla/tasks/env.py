@@ -69,7 +69,8 @@ class TaskEnv:
         imp = ImpedanceConfig(unidirectional=spec.controller.unidirectional, axis=spec.controller.axis)
         controller = make_controller(self.controller_choice, self.g1, ControllerConfig(impedance=imp))
         self.loop = SimControlLoop(self.g1, controller, assist=BaseAssistConfig(
-            mode=spec.base_assist, timeconst=spec.base_assist_timeconst_s))  # type: ignore[arg-type]
+            mode=spec.base_assist, timeconst=spec.base_assist_timeconst_s),  # type: ignore[arg-type]
+            coupling_impl=self.controller_choice.impl)
         self.loop.reset(self.scene.initial_qpos(self.g1))
         self.substeps = control_periods(self.loop.control_dt)  # control periods per 20 Hz action
         self.sim = self.loop.sim

@@ -23,9 +23,10 @@ class SimControlLoop:
     """Sim + a :class:`LocalController` (default: the model-based one), stepped one control period at a time."""
 
     def __init__(self, g1: G1Model, controller: LocalController | None = None,
-                 assist: BaseAssistConfig | None = None, controller_config: ControllerConfig | None = None):
+                 assist: BaseAssistConfig | None = None, controller_config: ControllerConfig | None = None,
+                 coupling_impl: str = "compiled"):
         self.g1 = g1
-        self.sim = G1Sim(g1, assist)
+        self.sim = G1Sim(g1, assist, coupling_impl=coupling_impl)
         self.controller = controller or ModelBasedController(g1, controller_config)
         dt = self.controller.control_dt
         self.substeps = max(1, int(round(dt / g1.model.opt.timestep)))
