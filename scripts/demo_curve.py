@@ -7,7 +7,8 @@ CHIP paper's real-robot result for the task (GR00T N1.5, Sec. V).
 Usage::
 
     python scripts/demo_curve.py --task hold_and_wipe --out docs/curve_hold_and_wipe.png \\
-        25=runs/i16_eval_hw25/eval_info.json 100=runs/i16_eval_hw100/eval_info.json
+        25=runs/i16_eval_hw25/eval_info.json 25=runs/bench_rollout_eval20/eval_info.json \\
+        100=runs/i16_eval_hw100/eval_info.json 100=runs/i16_eval_hw100_seed1/eval_info.json
 """
 
 from __future__ import annotations
@@ -47,9 +48,17 @@ def plot(task: str, points: list[tuple[int, dict]], out: Path) -> None:
     s = [p[1]["pc_success"] / 100 for p in points]
     lo = [s[i] - p[1]["pc_success_ci95"][0] / 100 for i, p in enumerate(points)]
     hi = [p[1]["pc_success_ci95"][1] / 100 - s[i] for i, p in enumerate(points)]
-    ax.errorbar(n, s, yerr=[lo, hi], marker="o", capsize=4, label="chip_vla (sim, CPU, 7 M params)")
-    for x, y, p in zip(n, s, points, strict=True):
-        ax.annotate(f"{p[1]['n_success']}/{p[1]['n_episodes']}", (x, y), textcoords="offset points", xytext=(6, 4))
+    # several runs at one demo count (training seeds, copies): side by side, the line through their pooled rate
+    rank = [sum(1 for m in n[:i] if m == n[i]) for i in range(len(n))]
+    x = [v * 1.06 ** r for v, r in zip(n, rank, strict=True)]
+    ax.errorbar(x, s, yerr=[lo, hi], marker="o", capsize=4, linestyle="none", color="tab:blue",
+                label="chip_vla runs (sim, CPU, 7 M params)")
+    ns = sorted(set(n))
+    pooled = [sum(p[1]["n_success"] for p in points if p[0] == v) / sum(p[1]["n_episodes"] for p in points if p[0] == v)
+              for v in ns]
+    ax.plot(ns, pooled, color="tab:blue", alpha=0.5, label="pooled per demo count")
+    for xx, y, p in zip(x, s, points, strict=True):
+        ax.annotate(f"{p[1]['n_success']}/{p[1]['n_episodes']}", (xx, y), textcoords="offset points", xytext=(6, 4))
     if task in PAPER:
         pn, ps = PAPER[task]
         ax.plot([pn], [ps], marker="*", markersize=12, linestyle="none", color="tab:red",
@@ -63,7 +72,7 @@ def plot(task: str, points: list[tuple[int, dict]], out: Path) -> None:
     ax.set_ylabel("success (20 trials, Wilson 95 %)")
     ax.set_title(f"{task}: demonstrations vs success")
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="upper center", fontsize=8)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
@@ -74,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", required=True)
     ap.add_argument("--out", required=True, help="PNG to write")
-    ap.add_argument("points", nargs="+", help="N=eval_info.json, one per demo count")
+    ap.add_argument("points", nargs="+", help="N=eval_info.json (repeat N for several runs at one demo count)")
     a = ap.parse_args(argv)
     pts = load_points(a.points, a.task)
     plot(a.task, pts, Path(a.out))
