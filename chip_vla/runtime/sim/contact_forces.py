@@ -21,13 +21,10 @@ def _normal_forces(m, d, n, f6, out):
         out[i] = abs(f6[0])
 
 
-def normal_forces(m: mujoco.MjModel, d: mujoco.MjData, f6: np.ndarray | None = None) -> np.ndarray:
-    """(ncon,) normal contact force [N] (>= 0) of each active contact, in contact order.
-
-    f6: optional (6,) float64 scratch buffer (reused by callers that read every step).
-    """
+def normal_forces(m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
+    """(ncon,) normal contact force [N] (>= 0) of each active contact, in contact order."""
     n = int(d.ncon)
     out = np.empty(n)
     if n:
-        _normal_forces(m._address, d._address, n, np.zeros(6) if f6 is None else f6, out)
+        _normal_forces(m._address, d._address, n, np.zeros(6), out)
     return out
