@@ -226,6 +226,38 @@ def test_parallel_workers_record_all_episodes(tmp_path: Path) -> None:
         assert e.instruction == INSTRUCTIONS[src.plan(e.seed).task]
 
 
+class _NewestFirstPool:
+    """A pool whose tasks finish newest-first: the order a slow first episode gives a real pool."""
+
+    def __init__(self, slots: int) -> None:
+        self.slots, self._tasks = slots, []
+
+    def submit(self, key, fn, arg) -> None:
+        self._tasks.append((key, fn, arg))
+
+    def in_flight(self) -> int:
+        return len(self._tasks)
+
+    def wait_one(self):
+        from chip_vla.data.pool import _Done
+
+        key, fn, arg = self._tasks.pop()
+        return _Done(key, fn(arg))
+
+    def close(self) -> None:
+        self._tasks.clear()
+
+
+def test_parallel_collection_writes_the_sequential_runs_episodes_whatever_order_they_finish(tmp_path: Path) -> None:
+    src = SyntheticSource(frames_per_episode=4, image_size=IMG, success_prob=0.6)
+    seq = record_episodes(src, tmp_path / "seq", 4, _cfg(seed=3, keep_failures=False))
+    par = record_episodes(src, tmp_path / "par", 4, _cfg(seed=3, keep_failures=False), workers=2, executor=_NewestFirstPool(2))
+    a, b = load_chip_meta(tmp_path / "seq").episodes, load_chip_meta(tmp_path / "par").episodes
+    assert seq.failures_dropped > 0  # the source fails some seeds, so dropping is exercised too
+    assert [(e.index, e.seed, e.length) for e in a] == [(e.index, e.seed, e.length) for e in b]
+    assert (seq.attempts, seq.failures_dropped) == (par.attempts, par.failures_dropped)
+
+
 def test_source_must_return_a_result(tmp_path: Path) -> None:
     def no_result(spec: EpisodeSpec):
         yield from SyntheticSource(frames_per_episode=3, image_size=IMG)(spec)

@@ -45,7 +45,7 @@ from chip_vla.data.commit import repair
 from chip_vla.data.dataset_recorder import DatasetRecorder
 from chip_vla.data.errors import DataError
 from chip_vla.data.meta import EpisodeRecord
-from chip_vla.data.pool import EpisodePool, ProcessPool
+from chip_vla.data.pool import EpisodePool, PoolOutcome, ProcessPool
 from chip_vla.data.recorder_config import RecorderConfig, RecordSummary, check_encodable
 from chip_vla.data.source import EpisodeResult, EpisodeSource, EpisodeSpec, Frame, as_frame
 
@@ -130,6 +130,8 @@ def _record_parallel(rec: DatasetRecorder, source: EpisodeSource, workers: int,
                      executor: EpisodePool | None = None) -> None:
     pool = executor if executor is not None else ProcessPool(workers)
     next_attempt = rec.meta.next_attempt
+    next_to_write = next_attempt  # results are written in attempt order, whatever order they finish in,
+    pending: dict[int, PoolOutcome] = {}  # so the dataset equals the one-worker run's (same seeds, same order)
 
     def submit() -> None:
         nonlocal next_attempt
@@ -137,24 +139,32 @@ def _record_parallel(rec: DatasetRecorder, source: EpisodeSource, workers: int,
         next_attempt += 1
         pool.submit(spec.attempt, _collect_task, (source, spec))
 
-    try:
-        for _ in range(pool.slots):
+    def write(o: PoolOutcome) -> None:
+        if o.lost:  # its worker died on every attempt: a failed attempt, the next seed is tried
+            spec = EpisodeSpec(index=rec.num_episodes, attempt=o.key, seed=rec.config.seed + o.key)
+            after(spec, None, EpisodeResult(success=False, info={"failure_mode": "worker_lost",
+                                                                 "reason": o.reason, "attempts": o.attempts}))
+        else:
+            wspec, frames, value = o.value
+            spec = EpisodeSpec(index=rec.num_episodes, attempt=wspec.attempt, seed=wspec.seed)
+            r, res = rec.record(_replay(frames, value), spec, keep)
+            after(spec, r, res)
+
+    def top_up() -> None:  # keep the workers busy, holding at most `slots` finished-but-unwritten episodes
+        while not done() and pool.in_flight() < pool.slots and len(pending) < pool.slots:
             submit()
+
+    try:
+        top_up()
         while pool.in_flight():
             o = pool.wait_one()
             if done():
                 continue
-            if o.lost:  # its worker died on every attempt: a failed attempt, the next seed is tried
-                spec = EpisodeSpec(index=rec.num_episodes, attempt=o.key, seed=rec.config.seed + o.key)
-                after(spec, None, EpisodeResult(success=False, info={"failure_mode": "worker_lost",
-                                                                     "reason": o.reason, "attempts": o.attempts}))
-            else:
-                wspec, frames, value = o.value
-                spec = EpisodeSpec(index=rec.num_episodes, attempt=wspec.attempt, seed=wspec.seed)
-                r, res = rec.record(_replay(frames, value), spec, keep)
-                after(spec, r, res)
-            if not done():
-                submit()
+            pending[o.key] = o
+            while next_to_write in pending and not done():
+                write(pending.pop(next_to_write))
+                next_to_write += 1
+            top_up()
     finally:
         pool.close()
 
