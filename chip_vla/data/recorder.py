@@ -77,8 +77,9 @@ def record_episodes(source: EpisodeSource, out: Path | str, n: int, config: Reco
 
     source: ``source(spec)`` -> generator of frames returning an EpisodeResult / bool (see module doc).
     workers: > 1 runs sources in that many processes (``source`` must be picklable: a module-level
-        function or a dataclass instance); the main process encodes and writes. An interruption
-        then loses the episodes in flight (at most ``workers``).
+        function or a dataclass instance); the main process encodes and writes them in attempt
+        order (the dataset equals the one-worker run's). An interruption then loses the episodes in
+        flight and those finished but waiting for an earlier one (at most 2 × ``workers``).
     executor: where the sources run when ``workers > 1`` (default: a local spawned pool);
         ``chip_vla.runtime.executor.LocalExecutor`` / ``RayExecutor`` retry an episode whose worker
         died (then it is a failed attempt with ``failure_mode`` ``worker_lost``).
