@@ -164,3 +164,16 @@ def test_model_processor_accepts_the_stats(synthetic_root: Path, tmp_path: Path)
     s = _ds(synthetic_root, tmp_path, split="all").stats
     ns = proc_mod.NormStats.from_dataset_stats(s)
     np.testing.assert_array_equal(ns.action_high, s.action.high)
+
+
+def test_chunk_deltas_are_every_samples_chunk_minus_its_state(synthetic_root: Path, tmp_path: Path) -> None:
+    ds = _ds(synthetic_root, tmp_path, split="train", chunk=4)
+    a_cols, s_cols = [9, 10, 11], [38, 39, 40]  # left wrist target pos - measured left wrist pos
+    d = ds.chunk_deltas(a_cols, s_cols).reshape(ds.num_rows, 4, 3)
+    full = _ds(synthetic_root, tmp_path, split="all", chunk=4)  # rows of both splits, like the statistics
+    for g in (0, 7, full.num_rows - 1):
+        x = full[g]
+        want = x[C.BATCH_ACTION].numpy()[:, a_cols] - x[C.BATCH_STATE].numpy()[s_cols]
+        np.testing.assert_allclose(d[g], want, atol=1e-6)
+    with pytest.raises(ValueError, match="differ in length"):
+        ds.chunk_deltas([9, 10], [38])

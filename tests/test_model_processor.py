@@ -88,3 +88,23 @@ def test_stats_from_the_data_layer_and_bad_sizes():
     bad = NormStats(st.state_low[:57], st.state_high, st.action_low, st.action_high)
     with pytest.raises(DatasetMismatchError, match="state_low"):
         bad.validate("stats.json")
+
+
+def test_relative_positions_encode_target_minus_measured_and_decode_back():
+    from chip_vla.model.processor_chip_vla import relative_selection
+
+    st = _stats(1)
+    rel = ChipVLAProcessor(st, relative_positions=("left_wrist", "right_wrist"))
+    ab = ChipVLAProcessor(st)
+    state = torch.randn(3, layout.STATE_DIM)
+    action = torch.randn(3, 16, layout.ACTION_DIM)
+    off = torch.zeros(3, 1, layout.ACTION_DIM)
+    off[..., 9:12], off[..., 18:21] = state[:, None, 38:41], state[:, None, 47:50]  # the measured wrist positions
+    assert torch.allclose(rel.normalize_action(action, state), ab.normalize_action(action - off), atol=1e-6)
+    varying = torch.tensor(st.action_high > st.action_low)
+    back = rel.unnormalize_action(rel.normalize_action(action, state), state)
+    assert torch.allclose(back[..., varying], action[..., varying], atol=1e-5)
+    assert relative_selection(("head",)).sum() == 3 and relative_selection(()).sum() == 0
+    with pytest.raises(DatasetMismatchError, match="needs the observation's state"):
+        rel.normalize_action(action)
+    assert torch.equal(ab.normalize_action(action), ab.normalize_action(action, state))  # absolute ignores state

@@ -189,6 +189,17 @@ class ChunkDataset(torch.utils.data.Dataset):
             out[C.BATCH_STATE_HISTORY] = torch.from_numpy(self._state[past])  # (n_hist, 58)
         return out
 
+    def chunk_deltas(self, action_cols: Sequence[int], state_cols: Sequence[int]) -> np.ndarray:
+        """``action[t + h, a] - state[t, s]`` for every frame t of every episode (both splits, like
+        :attr:`stats`) and every chunk step h (clamped to the episode end): (num_rows * chunk, k)."""
+        a_cols, s_cols = np.asarray(action_cols, dtype=np.int64), np.asarray(state_cols, dtype=np.int64)
+        if a_cols.shape != s_cols.shape:
+            raise ValueError(f"action_cols {a_cols.tolist()} and state_cols {s_cols.tolist()} differ in length")
+        g = np.arange(self.num_rows)
+        idx = np.minimum(g[:, None] + np.arange(self.chunk)[None, :], self._ep_end[:, None] - 1)  # (N, H)
+        d = self._action[:, a_cols][idx] - self._state[:, s_cols][:, None, :]  # (N, H, k)
+        return d.reshape(-1, len(a_cols))
+
     def row(self, i: int) -> int:
         """The global row (index into every cache of this view) of sample ``i``."""
         return int(self._rows[i])

@@ -151,7 +151,7 @@ class ChunkPredictor(nn.Module):
                 noise: Tensor, state_history: Tensor | None = None) -> Tensor:
         state_n = state_input(self.processor, state, state_history)
         action_n = self.model.sample_actions(images, lang_feat, state_n, embodiment_id, noise)
-        return self.processor.decode(action_n)
+        return self.processor.decode(action_n, state)
 
 
 def state_input(processor: ChipVLAProcessor, state: Tensor, history: Tensor | None) -> Tensor:
@@ -245,7 +245,8 @@ class ChipVLAPolicy(ActionQueueMixin, nn.Module):
         self.config = config
         self.n_action_steps = config.n_action_steps
         self.model = ChipVLAModel(config)
-        self.processor = ChipVLAProcessor(stats, config.state_clip, config.state_min_half_range)
+        self.processor = ChipVLAProcessor(stats, config.state_clip, config.state_min_half_range,
+                                          config.relative_positions)
         self.predictor = ChunkPredictor(self.model, self.processor)
         self.reset()
 
@@ -277,9 +278,9 @@ class ChipVLAPolicy(ActionQueueMixin, nn.Module):
         feats = batch.get(BATCH_IMAGE_FEATURES)  # cached frozen-encoder tokens replace the images
         images = (feats if feats is not None else batch[BATCH_IMAGES]).to(dev, non_blocking=True)
         hist = batch.get(BATCH_STATE_HISTORY) if self.config.state_history else None
-        state_n = state_input(self.processor, batch[BATCH_STATE].to(dev, non_blocking=True),
-                              None if hist is None else hist.to(dev, non_blocking=True))
-        action_n = self.processor.normalize_action(batch[BATCH_ACTION].to(dev, non_blocking=True))
+        state = batch[BATCH_STATE].to(dev, non_blocking=True)
+        state_n = state_input(self.processor, state, None if hist is None else hist.to(dev, non_blocking=True))
+        action_n = self.processor.normalize_action(batch[BATCH_ACTION].to(dev, non_blocking=True), state)
         is_pad = batch.get(BATCH_ACTION_PAD)
         is_pad = is_pad.to(dev) if is_pad is not None else None
         emb = batch[BATCH_EMBODIMENT].to(dev).long() if BATCH_EMBODIMENT in batch else \

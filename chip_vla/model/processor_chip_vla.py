@@ -10,6 +10,11 @@
 * State only: a half-range below ``state_min_half_range`` (config, 0.01 m | rad) is raised to it,
   and the normalised state is clipped to ``±state_clip`` (config, 3): a near-constant dimension
   (head height, half-range 3e-6 m in ``hold_and_wipe``) made a 1 mm drift hundreds of units.
+* Action frame (config ``relative_positions``): the position targets of the named points are
+  normalised and predicted as ``target - measured`` (the measured position in the observation's
+  state, the same for every step of the chunk), and decoding adds the measured position back; the
+  action ranges of those dimensions are then the ranges of the differences
+  (:func:`chip_vla.train.data_bridge.relative_action_ranges`).
 * Outputs are un-normalised, each rot6d block is re-orthonormalised by Gram–Schmidt (first two
   **rows** of R, as :mod:`chip_vla.rotations`), compliance is clamped to
   ``[COMPLIANCE_MIN, COMPLIANCE_MAX]`` m/N and hand closure to ``[0, 1]``.
@@ -36,6 +41,8 @@ from chip_vla.layout import (
     COMPLIANCE_MAX,
     COMPLIANCE_MIN,
     STATE_DIM,
+    STATE_POSES,
+    pose_slice,
 )
 from chip_vla.model.errors import CheckpointError, DatasetMismatchError
 
@@ -119,10 +126,14 @@ def gram_schmidt_rot6d(x: Tensor) -> Tensor:
 class ChipVLAProcessor(nn.Module):
     """Holds the normalisation ranges as buffers (so they move with the model and export to ONNX)."""
 
-    def __init__(self, stats: NormStats, state_clip: float = 0.0, state_min_half_range: float = _MIN_HALF_RANGE) -> None:
+    def __init__(self, stats: NormStats, state_clip: float = 0.0, state_min_half_range: float = _MIN_HALF_RANGE,
+                 relative_positions: tuple[str, ...] = ()) -> None:
         super().__init__()
         self.stats = stats
         self.state_clip = float(state_clip)
+        self.relative_positions = tuple(relative_positions)
+        # (58, 35) selection: state @ M puts each relative point's measured position on its target's dims
+        self.register_buffer("state_to_action", relative_selection(self.relative_positions), persistent=False)
         for kind in ("state", "action"):
             lo = torch.as_tensor(getattr(stats, f"{kind}_low"), dtype=torch.float32)
             hi = torch.as_tensor(getattr(stats, f"{kind}_high"), dtype=torch.float32)
@@ -142,11 +153,26 @@ class ChipVLAProcessor(nn.Module):
         y = (state - self.state_center) / self.state_half
         return y.clamp(-self.state_clip, self.state_clip) if self.state_clip > 0 else y
 
-    def normalize_action(self, action: Tensor) -> Tensor:
+    def action_offset(self, state: Tensor | None) -> Tensor | None:
+        """(B, 1, 35) measured positions on the relative dimensions (zeros elsewhere); None when all absolute."""
+        if not self.relative_positions:
+            return None
+        if state is None:
+            raise DatasetMismatchError(f"relative_positions={self.relative_positions}: encoding or decoding an "
+                                       "action needs the observation's state (the measured positions)")
+        return (state @ self.state_to_action).unsqueeze(-2)
+
+    def normalize_action(self, action: Tensor, state: Tensor | None = None) -> Tensor:
+        """Physical action (B, H, 35) -> normalised; ``state`` (B, 58) is needed with relative_positions."""
+        off = self.action_offset(state)
+        if off is not None:
+            action = action - off
         return (action - self.action_center) / self.action_half  # (B, H, 35)
 
-    def unnormalize_action(self, action_n: Tensor) -> Tensor:
-        return action_n * self.action_scale + self.action_center  # (B, H, 35)
+    def unnormalize_action(self, action_n: Tensor, state: Tensor | None = None) -> Tensor:
+        action = action_n * self.action_scale + self.action_center  # (B, H, 35)
+        off = self.action_offset(state)
+        return action if off is None else action + off
 
     def postprocess(self, action: Tensor) -> Tensor:
         """Physical action (B, H, 35): valid rotations, compliance and closure in range."""
@@ -161,6 +187,16 @@ class ChipVLAProcessor(nn.Module):
                   action[..., ACTION_HANDS.stop:]]
         return torch.cat(parts, dim=-1)
 
-    def decode(self, action_n: Tensor) -> Tensor:
-        """Normalised network output -> physical action."""
-        return self.postprocess(self.unnormalize_action(action_n))
+    def decode(self, action_n: Tensor, state: Tensor | None = None) -> Tensor:
+        """Normalised network output -> physical action; ``state`` (B, 58) is needed with relative_positions."""
+        return self.postprocess(self.unnormalize_action(action_n, state))
+
+
+def relative_selection(points: tuple[str, ...]) -> Tensor:
+    """(58, 35) 0/1 matrix taking each point's measured position (state) to its position target (action)."""
+    m = torch.zeros(STATE_DIM, ACTION_DIM)
+    for p in points:
+        a, s = pose_slice(p), pose_slice(p, STATE_POSES.start)
+        for i in range(3):
+            m[s.start + i, a.start + i] = 1.0
+    return m

@@ -48,6 +48,8 @@ def load_training_data(roots: list[Path], model_cfg: ChipVLAConfig, train_cfg: T
     if len(val) == 0:
         val = None
     stats = NormStats.from_dataset_stats(train.stats, f"{source} (statistics)")
+    if model_cfg.relative_positions:
+        stats = relative_action_ranges(train, stats, model_cfg.relative_positions)
     instructions = list(dict.fromkeys(list(train.instructions) + (list(val.instructions) if val else [])))
     stored = train.stored_size[0] if train.stored_size and train.stored_size[0] == train.stored_size[1] else None
     data = TrainingData(train=train, val=val, stats=stats, instructions=instructions, source=source,
@@ -61,6 +63,26 @@ def load_training_data(roots: list[Path], model_cfg: ChipVLAConfig, train_cfg: T
         data.train = FeatureView(train, cache, augment_copies=True)
         data.val = FeatureView(val, cache, augment_copies=False) if val is not None else None
     return data
+
+
+def relative_action_ranges(data: Any, stats: NormStats, points: tuple[str, ...]) -> NormStats:
+    """``stats`` with the action ranges of ``points``' positions replaced by those of target − measured.
+
+    ``data`` is a :class:`~chip_vla.data.training.ChunkDataset`; the ranges are its 1st / 99th
+    percentiles over every frame and chunk step (the dataset statistics' quantile convention), so the
+    normalised relative targets span [-1, 1] like the absolute ones.
+    """
+    import numpy as np
+
+    from chip_vla.layout import STATE_POSES, pose_slice
+
+    a_cols = [c for p in points for c in range(pose_slice(p).start, pose_slice(p).start + 3)]
+    s_cols = [c for p in points for c in range(pose_slice(p, STATE_POSES.start).start,
+                                                 pose_slice(p, STATE_POSES.start).start + 3)]
+    lo, hi = np.quantile(data.chunk_deltas(a_cols, s_cols), [0.01, 0.99], axis=0)
+    action_low, action_high = stats.action_low.copy(), stats.action_high.copy()
+    action_low[a_cols], action_high[a_cols] = lo, hi
+    return NormStats(stats.state_low, stats.state_high, action_low, action_high).validate("relative action ranges")
 
 
 def check_features(data: TrainingData, cfg: ChipVLAConfig) -> None:

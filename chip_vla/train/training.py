@@ -133,8 +133,9 @@ def evaluate(policy: ChipVLAPolicy, loader: DataLoader, max_batches: int) -> tup
         m, pp = policy.model, policy.processor
         images = batch.get(C.BATCH_IMAGE_FEATURES, batch.get(C.BATCH_IMAGES)).to(dev)
         hist = batch.get(C.BATCH_STATE_HISTORY) if policy.config.state_history else None
-        state_n = state_input(pp, batch[C.BATCH_STATE].to(dev), None if hist is None else hist.to(dev))
-        action_n = pp.normalize_action(batch[C.BATCH_ACTION].to(dev))
+        state = batch[C.BATCH_STATE].to(dev)
+        state_n = state_input(pp, state, None if hist is None else hist.to(dev))
+        action_n = pp.normalize_action(batch[C.BATCH_ACTION].to(dev), state)
         emb = torch.as_tensor(batch.get(C.BATCH_EMBODIMENT, torch.zeros(len(images), dtype=torch.long))).to(dev)
         noise = torch.randn(action_n.shape, generator=g).to(dev)
         pred = m.sample_actions(images, m.language(list(batch[C.BATCH_INSTRUCTION])), state_n, emb, noise)
