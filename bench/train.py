@@ -4,7 +4,9 @@ Records a synthetic dataset at the default resolution (or uses ``--dataset``), t
 fine-tune loop (ChunkDataset -> DataLoader -> AdamW step) for ``--steps`` steps and averages the
 logged windows after the first (warm-up) one — twice in the same run: the default head on cached
 frozen EfficientNet-Lite0 tokens (``train_samples_per_s``; the cache is built first and its build
-time reported) and the same head with the from-scratch CNN (``train_samples_per_s_cnn``).
+time reported) and the same head with the from-scratch CNN (``train_samples_per_s_cnn``). It also counts the
+FLOPs of one step and this core's matmul rate: ``samples_per_s_matmul_bound`` is what a step made only of
+peak-rate matmuls would reach (the ceiling for this head on this core).
 
     .venv/bin/python bench/train.py --threads 1 [--dataset DIR] [--steps 40] [--batch-size 64] [--num-workers 1]
 
@@ -29,6 +31,35 @@ from chip_vla.model.configuration_chip_vla import RunConfig, cpu_preset  # noqa:
 from chip_vla.train.data_bridge import load_training_data  # noqa: E402
 from chip_vla.train.run_logs import TRAIN_CSV, read_csv  # noqa: E402
 from chip_vla.train.training import finetune  # noqa: E402
+
+
+def flop_bound(model_cfg, batch: int) -> tuple[float, float]:
+    """(GFLOP of one training step of the head on cached tokens, this core's sgemm GFLOP/s).
+
+    The step's FLOPs come from ``torch.utils.flop_counter`` (forward + backward at ``batch``); the sgemm
+    rate from a 1600x256x1024 matmul (the DiT's feed-forward shape), so ``batch / (gflop / rate)`` is the
+    samples/s a step of nothing but peak-rate matmuls would reach.
+    """
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from chip_vla.model.modeling_chip_vla import ChipVLAModel
+
+    cfg = dataclasses.replace(model_cfg, text_encoder="learned", text_feature_dim=64, instructions=("x",))
+    m = ChipVLAModel(cfg).train()
+    P, C = cfg.image_tokens_per_camera, m.images.proj.in_features
+    args = (torch.randn(batch, cfg.n_cameras, P, C), torch.randn(batch, 64), torch.randn(batch, cfg.state_dim),
+            torch.randn(batch, cfg.chunk_size, cfg.action_dim), torch.zeros(batch, cfg.chunk_size, dtype=torch.bool),
+            torch.zeros(batch, dtype=torch.long))
+    fc = FlopCounterMode(display=False)
+    with fc:
+        m.compute_loss(*args).backward()
+    a, w = torch.randn(1600, 256), torch.randn(256, 1024)
+    for _ in range(5):
+        a @ w
+    t0, n = time.perf_counter(), 50
+    for _ in range(n):
+        a @ w
+    return fc.get_total_flops() / 1e9, 2 * 1600 * 256 * 1024 * n / (time.perf_counter() - t0) / 1e9
 
 
 def main() -> int:
@@ -73,6 +104,7 @@ def main() -> int:
                         "wait": sum(r["data_wait_frac"] for r in timed) / len(timed), "wall": wall, "cpu": cpu,
                         "prep_s": prep_s, "timed": len(timed), "load": os.getloadavg()[0]}
     e, c = out["effnet"], out["cnn"]
+    gflop, sgemm = flop_bound(models["effnet"], train.batch_size)
     sps, wait, wall, cpu = e["sps"], e["wait"], e["wall"], e["cpu"]
     res = {
         "train_samples_per_s": round(sps, 2),
@@ -84,6 +116,9 @@ def main() -> int:
         "step_s": round(train.batch_size / sps, 4),
         "step_s_cnn": round(train.batch_size / c["sps"], 4),
         "target_train_samples_per_s": 150,
+        "step_gflop": round(gflop, 2),  # forward + backward of the head on cached tokens
+        "sgemm_gflops": round(sgemm, 1),  # this core's matmul rate
+        "samples_per_s_matmul_bound": round(train.batch_size * sgemm / gflop, 1),  # all FLOPs at the sgemm rate
         "load_avg_1min_cnn": round(c["load"], 2),
         "batch_size": train.batch_size,
         "num_workers": train.num_workers,
