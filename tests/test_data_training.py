@@ -177,3 +177,36 @@ def test_chunk_deltas_are_every_samples_chunk_minus_its_state(synthetic_root: Pa
         np.testing.assert_allclose(d[g], want, atol=1e-6)
     with pytest.raises(ValueError, match="differ in length"):
         ds.chunk_deltas([9, 10], [38])
+
+
+def test_pause_mask_keeps_the_first_frame_of_each_pause_within_episodes() -> None:
+    from chip_vla.data.training import pause_mask
+
+    n = 12
+    action = np.cumsum(np.ones((n, layout.ACTION_DIM)), axis=0)  # moving every frame
+    state = np.cumsum(np.ones((n, layout.STATE_DIM)), axis=0)
+    action[3:7], state[3:7] = action[3], state[3]  # frames 3..6 identical: a pause
+    action[8:], state[8:] = action[8], state[8]  # 8..11 identical too, but episode 2 starts at 9
+    ep_end = np.r_[np.full(9, 9), np.full(3, 12)]
+    dropped = pause_mask(state, action, ep_end)
+    assert np.flatnonzero(dropped).tolist() == [4, 5, 10]  # 3 (first of its pause), 6 (moves on) and 9 stay
+    state[5, layout.STATE_POSES.start] += 0.01  # the robot moved in the middle: no longer a pause there
+    assert np.flatnonzero(pause_mask(state, action, ep_end)).tolist() == [10]
+
+
+def test_dropped_pauses_are_no_samples_and_chunks_skip_them(synthetic_root: Path, tmp_path: Path,
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    import chip_vla.data.training as T
+
+    full = _ds(synthetic_root, tmp_path, split="all", chunk=8)
+    drop = np.zeros(full.num_rows, dtype=bool)
+    drop[[3, 4, 5]] = True
+    monkeypatch.setattr(T, "pause_mask", lambda s, a, e: drop)
+    ds = _ds(synthetic_root, tmp_path, split="all", chunk=8, drop_pauses=True)
+    assert len(ds) == len(full) - 3 and ds.num_dropped_pauses == 3
+    assert [ds.row(i) for i in range(4)] == [0, 1, 2, 6]
+    reader = open_dataset(synthetic_root)
+    acts = reader.read_columns(reader.episodes[0], [C.ACTION])[C.ACTION].astype(np.float32)
+    np.testing.assert_array_equal(ds[2][C.BATCH_ACTION].numpy(), acts[[2, 6, 7, 8, 9, 10, 11, 12]])
+    np.testing.assert_array_equal(ds[3][C.BATCH_ACTION].numpy(), full[6][C.BATCH_ACTION].numpy())
+    assert ds.stats.action.count == full.stats.action.count  # statistics still cover every frame

@@ -52,6 +52,33 @@ class EpisodeEntry:
     instruction: str
 
 
+PAUSE_ACTION_TOL = 1e-4  # a pause: no target / closure / height command changes more than this [m | 1] ...
+PAUSE_STATE_TOL = 2e-3  # ... and no measured 3-point pose coordinate more than this [m | 1], frame to frame
+
+
+def pause_mask(state: np.ndarray, action: np.ndarray, ep_end: np.ndarray) -> np.ndarray:
+    """(N,) True for the frames a pause-free view leaves out: every frame of a pause but its first.
+
+    Frame t is *still* when from t to t+1 (same episode) no pose target, closure or height command moves
+    more than :data:`PAUSE_ACTION_TOL` and no measured 3-point pose coordinate more than
+    :data:`PAUSE_STATE_TOL`; a pause is a run of still frames, and frame t is left out when t−1 is still
+    too. (Compliance and base velocities are not compared: they are constant through a pause anyway.)
+    """
+    from chip_vla import layout
+
+    n = len(action)
+    cols = np.r_[np.arange(layout.ACTION_POSES.start, layout.ACTION_POSES.stop),
+                 np.arange(layout.ACTION_HANDS.start, layout.ACTION_HANDS.stop), layout.ACTION_BASE.stop - 1]
+    still = np.zeros(n, dtype=bool)
+    if n > 1:
+        da = np.abs(np.diff(action[:, cols], axis=0)).max(axis=1)
+        ds = np.abs(np.diff(state[:, layout.STATE_POSES], axis=0)).max(axis=1)
+        still[:-1] = (da < PAUSE_ACTION_TOL) & (ds < PAUSE_STATE_TOL) & (np.arange(1, n) < ep_end[:-1])
+    dropped = np.zeros(n, dtype=bool)
+    dropped[1:] = still[1:] & still[:-1] & (np.arange(1, n) < ep_end[:-1])  # t-1 in the same episode
+    return dropped
+
+
 def split_episodes(n: int, val_fraction: float, seed: int) -> np.ndarray:
     """Boolean mask (n,) of validation episodes: a seeded permutation's first round(f·n) (>= 1 when f > 0, n >= 2)."""
     if not 0.0 <= val_fraction < 1.0:
@@ -74,12 +101,17 @@ class ChunkDataset(torch.utils.data.Dataset):
     stats_mode: "quantile" (q01/q99) or "minmax" ranges for normalisation.
     fps: the policy's control rate [Hz]; a dataset recorded at another rate is refused (a chunk of H
         actions would span another time). None accepts any rate (all roots must still agree).
+    drop_pauses: leave out the demonstrator's pauses (:func:`pause_mask`): of each run of frames where
+        neither the action nor the measured poses change, only the first is a sample, and chunks skip
+        the rest (the robot stands still there, so the trajectory stays continuous). A demonstrator
+        that holds still for a scripted second before the next phase teaches a policy to stall, since
+        no input says when the hold ends. Statistics still cover every frame.
     """
 
     def __init__(self, roots: Path | str | Sequence[Path | str], split: Split = "train", chunk: int = C.CHUNK,
                  image_size: int = 96, val_fraction: float = 0.1, seed: int = 0, cache_dir: Path | None = None,
                  stats_mode: Mode = "quantile", embodiment_id: int = 0, fps: int | None = C.FPS,
-                 state_history: Sequence[int] = ()) -> None:
+                 state_history: Sequence[int] = (), drop_pauses: bool = False) -> None:
         if split not in ("train", "val", "all"):
             raise ValueError(f"split must be 'train', 'val' or 'all', got {split!r}")
         if chunk < 1 or image_size < 1:
@@ -138,16 +170,22 @@ class ChunkDataset(torch.utils.data.Dataset):
         self._task = np.concatenate(instr_rows)  # (N,)
         self._cache_offsets = np.asarray(cache_offsets)
         self.stats: DatasetStats = compute_stats(self._state, self._action, stats_mode, num_episodes=len(ep_entries))
-        # per-row episode end (exclusive) and the rows of this split
+        # per-row episode start / end (exclusive), the kept frames and the rows of this split
         self._ep_end = np.empty(row, dtype=np.int64)
         self._ep_start = np.empty(row, dtype=np.int64)
-        rows = []
         for e in ep_entries:
             self._ep_end[e.start:e.start + e.length] = e.start + e.length
             self._ep_start[e.start:e.start + e.length] = e.start
-            if split == "all" or e.split == split:
-                rows.append(np.arange(e.start, e.start + e.length))
+        # the kept frames in order (all unless drop_pauses); the chunk of frame g is the actions of the
+        # next `chunk` kept frames, _kept[_kept_pos[g] + h], clamped to its episode's _kept_end[g]
+        dropped = pause_mask(self._state, self._action, self._ep_end) if drop_pauses else np.zeros(row, dtype=bool)
+        self.num_dropped_pauses = int(dropped.sum())
+        self._kept = np.flatnonzero(~dropped)
+        self._kept_pos = np.cumsum(~dropped) - 1
+        self._kept_end = self._kept_pos[self._ep_end - 1] + 1
+        rows = [np.arange(e.start, e.start + e.length) for e in ep_entries if split == "all" or e.split == split]
         self._rows = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
+        self._rows = self._rows[~dropped[self._rows]]
 
     # ------------------------------------------------------------------ info
     @property
@@ -170,10 +208,10 @@ class ChunkDataset(torch.utils.data.Dataset):
         if not -len(self) <= i < len(self):
             raise IndexError(f"sample {i} out of range for {len(self)} samples")
         g = int(self._rows[i])
-        end = int(self._ep_end[g])
-        idx = np.arange(g, g + self.chunk)
-        pad = idx >= end
-        idx = np.minimum(idx, end - 1)
+        end = int(self._kept_end[g])
+        pos = self._kept_pos[g] + np.arange(self.chunk)
+        pad = pos >= end
+        idx = self._kept[np.minimum(pos, end - 1)]
         out = {
             C.BATCH_STATE: torch.from_numpy(self._state[g].copy()),  # (58,)
             C.BATCH_ACTION: torch.from_numpy(self._action[idx]),  # (H, 35)

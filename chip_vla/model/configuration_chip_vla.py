@@ -212,6 +212,8 @@ class TrainConfig:
     torch_threads: int = 0  # intra-op CPU threads per process; 0 keeps torch's default (one per core)
     feature_cache: bool = True  # vision_backbone "effnet": train on cached frozen-encoder tokens (train.feature_cache)
     feature_copies: int = 4  # cached versions per frame: 1 clean + augmented (shift, brightness/contrast)
+    drop_pauses: bool = False  # train without the demonstrator's pauses (frames where neither the action nor
+    # the measured poses change; the first of each pause stays): chip_vla.data.training.pause_mask
 
     def __post_init__(self) -> None:
         self.betas = (float(self.betas[0]), float(self.betas[1]))

@@ -42,7 +42,8 @@ def load_training_data(roots: list[Path], model_cfg: ChipVLAConfig, train_cfg: T
 
     source = ", ".join(str(r) for r in roots)
     kw = dict(chunk=model_cfg.chunk_size, image_size=model_cfg.image_size, val_fraction=train_cfg.val_fraction,
-              seed=train_cfg.seed, cache_dir=cache_dir, state_history=model_cfg.state_history)
+              seed=train_cfg.seed, cache_dir=cache_dir, state_history=model_cfg.state_history,
+              drop_pauses=train_cfg.drop_pauses)
     train = ChunkDataset([Path(r) for r in roots], split="train", **kw)
     val = ChunkDataset([Path(r) for r in roots], split="val", **kw)
     if len(val) == 0:
