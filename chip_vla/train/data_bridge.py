@@ -18,7 +18,7 @@ from torch.utils.data import Dataset
 from chip_vla import constants as C
 from chip_vla.model.configuration_chip_vla import ChipVLAConfig, TrainConfig
 from chip_vla.model.errors import DatasetMismatchError
-from chip_vla.model.processor_chip_vla import NormStats
+from chip_vla.model.processor_chip_vla import NormStats, relative_selection
 
 
 @dataclass
@@ -75,11 +75,7 @@ def relative_action_ranges(data: Any, stats: NormStats, points: tuple[str, ...])
     """
     import numpy as np
 
-    from chip_vla.layout import STATE_POSES, pose_slice
-
-    a_cols = [c for p in points for c in range(pose_slice(p).start, pose_slice(p).start + 3)]
-    s_cols = [c for p in points for c in range(pose_slice(p, STATE_POSES.start).start,
-                                                 pose_slice(p, STATE_POSES.start).start + 3)]
+    s_cols, a_cols = np.nonzero(relative_selection(points).numpy())  # the processor's own state -> action pairs
     lo, hi = np.quantile(data.chunk_deltas(a_cols, s_cols), [0.01, 0.99], axis=0)
     action_low, action_high = stats.action_low.copy(), stats.action_high.copy()
     action_low[a_cols], action_high[a_cols] = lo, hi
