@@ -208,10 +208,7 @@ class ChunkDataset(torch.utils.data.Dataset):
         if not -len(self) <= i < len(self):
             raise IndexError(f"sample {i} out of range for {len(self)} samples")
         g = int(self._rows[i])
-        end = int(self._kept_end[g])
-        pos = self._kept_pos[g] + np.arange(self.chunk)
-        pad = pos >= end
-        idx = self._kept[np.minimum(pos, end - 1)]
+        idx, pad = self._chunk_rows(np.asarray(g))
         out = {
             C.BATCH_STATE: torch.from_numpy(self._state[g].copy()),  # (58,)
             C.BATCH_ACTION: torch.from_numpy(self._action[idx]),  # (H, 35)
@@ -227,15 +224,21 @@ class ChunkDataset(torch.utils.data.Dataset):
             out[C.BATCH_STATE_HISTORY] = torch.from_numpy(self._state[past])  # (n_hist, 58)
         return out
 
+    def _chunk_rows(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rows (..., chunk) of the actions in the chunks of frames ``g`` (...,) and their padding mask:
+        the next ``chunk`` kept frames of each one's episode, the last repeated past its end."""
+        pos = self._kept_pos[g][..., None] + np.arange(self.chunk)
+        end = self._kept_end[g][..., None]
+        return self._kept[np.minimum(pos, end - 1)], pos >= end
+
     def chunk_deltas(self, action_cols: Sequence[int], state_cols: Sequence[int]) -> np.ndarray:
-        """``action[t + h, a] - state[t, s]`` for every frame t of every episode (both splits, like
-        :attr:`stats`) and every chunk step h (clamped to the episode end): (num_rows * chunk, k)."""
+        """``action[c, a] - state[t, s]`` for every sample frame t of every episode (both splits, like
+        :attr:`stats`) and every row c of its chunk (the chunks the samples hold): (n_frames * chunk, k)."""
         a_cols, s_cols = np.asarray(action_cols, dtype=np.int64), np.asarray(state_cols, dtype=np.int64)
         if a_cols.shape != s_cols.shape:
             raise ValueError(f"action_cols {a_cols.tolist()} and state_cols {s_cols.tolist()} differ in length")
-        g = np.arange(self.num_rows)
-        idx = np.minimum(g[:, None] + np.arange(self.chunk)[None, :], self._ep_end[:, None] - 1)  # (N, H)
-        d = self._action[:, a_cols][idx] - self._state[:, s_cols][:, None, :]  # (N, H, k)
+        idx, _ = self._chunk_rows(self._kept)  # (N, H)
+        d = self._action[:, a_cols][idx] - self._state[self._kept][:, s_cols][:, None, :]  # (N, H, k)
         return d.reshape(-1, len(a_cols))
 
     def row(self, i: int) -> int:
